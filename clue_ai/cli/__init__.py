@@ -1,0 +1,21 @@
+"""The ``clue-ai`` command line. Each command group lives in its own module and is added here."""
+
+from __future__ import annotations
+
+import click
+
+from clue_ai import __version__
+from clue_ai.cli.common import CliState, ClueAIGroup
+from clue_ai.cli.dataset import dataset_group
+
+
+@click.group(cls=ClueAIGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="clue-ai")
+@click.option("-q", "--quiet", is_flag=True, help="Hide progress bars and informational messages.")
+@click.pass_context
+def main(ctx: click.Context, quiet: bool) -> None:
+    """clue-ai: multimodal anomaly identification benchmark for robot manipulation."""
+    ctx.obj = CliState(quiet=quiet)
+
+
+main.add_command(dataset_group)

@@ -1,0 +1,59 @@
+"""Shared CLI plumbing: the ``--quiet`` flag, rich consoles and progress bars, error reporting."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import click
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from clue_ai.errors import ClueAIError
+
+
+@dataclass
+class CliState:
+    quiet: bool = False
+
+    @property
+    def out(self) -> Console:
+        """Results: stdout."""
+        return Console(highlight=False, soft_wrap=True)
+
+    @property
+    def err(self) -> Console:
+        """Progress and diagnostics: stderr, silenced by ``--quiet``."""
+        return Console(stderr=True, highlight=False, quiet=self.quiet)
+
+
+def state() -> CliState:
+    ctx = click.get_current_context()
+    return ctx.find_object(CliState) or CliState()
+
+
+@contextmanager
+def progress_bar(description: str, total: int | None) -> Iterator[callable]:
+    """A rich progress bar on stderr (hidden with ``--quiet``); yields ``advance(n=1)``."""
+    columns = [
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    ]
+    with Progress(*columns, console=state().err, transient=False) as bar:
+        task = bar.add_task(description, total=total)
+        yield lambda n=1: bar.advance(task, n)
+
+
+class ClueAIGroup(click.Group):
+    """A click group that turns the suite's errors into a one-paragraph message and exit code 1."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except ClueAIError as error:
+            click.echo(f"error: {error}", err=True)
+            ctx.exit(1)

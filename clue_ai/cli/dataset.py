@@ -1,0 +1,64 @@
+"""``clue-ai dataset``: check and describe native datasets."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+from rich.table import Table
+
+from clue_ai.cli.common import progress_bar, state
+from clue_ai.data import Dataset
+from clue_ai.data.summary import summarize
+
+
+@click.group("dataset")
+def dataset_group() -> None:
+    """Check, describe and preview native datasets."""
+
+
+@dataset_group.command("check")
+@click.argument("path", type=click.Path(path_type=Path))
+def check(path: Path) -> None:
+    """Report every problem in the dataset at PATH in one pass; exit 1 if there is any."""
+    dataset = Dataset.open(path)
+    with progress_bar("checking episodes", len(dataset)) as advance:
+        problems = dataset.check(progress=lambda _id: advance())
+    out = state().out
+    if problems:
+        for problem in problems:
+            out.print(str(problem), markup=False)
+        out.print(f"{len(problems)} problem(s) in {path}", markup=False)
+        raise SystemExit(1)
+    out.print(f"ok: {len(dataset)} episodes, fingerprint {dataset.fingerprint}", markup=False)
+
+
+@dataset_group.command("info")
+@click.argument("path", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def info(path: Path, as_json: bool) -> None:
+    """Print class counts, tasks, durations, sensor rates and the fingerprint of PATH."""
+    summary = summarize(Dataset.open(path))
+    out = state().out
+    if as_json:
+        out.print(json.dumps(summary, indent=2), markup=False)
+        return
+    out.print(f"[bold]{summary['name']}[/bold]  ({summary['episodes']} episodes, format v{summary['format_version']})")
+    out.print(f"fingerprint: {summary['fingerprint']}", markup=False)
+    table = Table("class", "episodes", title="classes")
+    for name, count in summary["classes"].items():
+        table.add_row(name, str(count))
+    out.print(table)
+    tasks = Table("task", "episodes", title="tasks")
+    for name, count in summary["tasks"].items():
+        tasks.add_row(name, str(count))
+    out.print(tasks)
+    stats = Table("quantity", "min", "mean", "max", title="durations and rates")
+    rows = {"duration (s)": summary["duration_s"], "detection delay (s)": summary["detection_delay_s"]}
+    rows.update({f"{k.replace('_hz', '')} rate (Hz)": v for k, v in summary["sensor_rates"].items()})
+    for name, value in rows.items():
+        cells = [f"{value[k]:.3g}" for k in ("min", "mean", "max")] if value else ["-", "-", "-"]
+        stats.add_row(name, *cells)
+    out.print(stats)
+    out.print("modalities: " + ", ".join(f"{k} {v}" for k, v in summary["modalities"].items()), markup=False)

@@ -1,0 +1,201 @@
+"""Turning an :class:`~clue_ai.data.Episode` into model inputs: pure, deterministic functions.
+
+Choices the paper leaves open, and what this module does:
+
+* **Frame sampling.** The paper samples head-camera frames at 0.125 Hz. Targets are
+  ``t_k = k / sample_hz`` from the episode start up to the identification time (the detection
+  time; the end of the task for a nominal episode). Each target takes the latest frame recorded
+  at or before it (what the robot had seen by then). Because episodes can be short relative to
+  an 8 s period, the frame at the identification time is appended (``include_end_frame``), so the
+  state that triggered detection is always seen. Frames after the identification time are never
+  used. When more than ``max_frames`` remain, an evenly spaced subset that keeps the first and
+  last is taken, preserving early indicators.
+* **Crop and scale.** ``crop_box`` (x, y, width, height in pixels) or, by default, the centred
+  square of side ``min(H, W)``; scaled to 224×224 with OpenCV's area interpolation.
+* **Pixel-dropout noise.** Each pixel (all three channels) is set to 0 with probability ``p`` on
+  the 224×224 image the backbone sees, before ImageNet normalisation. The mask depends only on
+  (noise seed, episode id, frame index), so any subset of frames gets the same noise.
+* **MFCC.** Audio is resampled to ``audio_rate`` and a window of ``window_s`` seconds ending at
+  the identification time is taken; shorter recordings are zero-padded at the *start*, longer
+  ones cropped at the start, so the end (where an anomaly's sound is) is always kept. librosa's
+  MFCC with ``n_mfcc`` coefficients, ``n_fft`` and ``hop_length`` then gives a fixed
+  ``[n_mfcc, 1 + window_s * audio_rate // hop_length]`` matrix.
+* **Gripper signals.** Openness and force are linearly interpolated onto a uniform grid of
+  ``window_s * proprio_hz`` points over the same window; before the first sample the first value
+  is held (the gripper's state before recording began).
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from clue_ai.data.episode import Episode
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+
+
+class PreprocessConfig(BaseModel):
+    """Preprocessing parameters; defaults follow the paper where it gives them (``sample_hz``, 224)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sample_hz: float = Field(0.125, gt=0, description="visual frame sampling rate (paper: 0.125 Hz)")
+    max_frames: int = Field(16, ge=1, description="cap on sampled frames per episode")
+    include_end_frame: bool = Field(True, description="append the frame at the identification time")
+    crop_box: tuple[int, int, int, int] | None = Field(
+        None, description="x, y, width, height in pixels; None = centred square"
+    )
+    image_size: int = Field(224, ge=16, description="side of the square backbone input")
+    window_s: float = Field(24.0, gt=0, description="audio/gripper window ending at the identification time")
+    audio_rate: int = Field(16000, gt=0, description="audio is resampled to this rate before MFCC")
+    n_mfcc: int = Field(40, ge=1)
+    n_fft: int = Field(1024, ge=16)
+    hop_length: int = Field(512, ge=1)
+    proprio_hz: float = Field(10.0, gt=0, description="rate of the uniform gripper grid")
+
+    @model_validator(mode="after")
+    def _positive_crop(self) -> PreprocessConfig:
+        if self.crop_box is not None and (self.crop_box[2] <= 0 or self.crop_box[3] <= 0 or min(self.crop_box) < 0):
+            raise ValueError(f"crop_box {self.crop_box} needs x, y >= 0 and width, height > 0")
+        return self
+
+    @property
+    def mfcc_frames(self) -> int:
+        return 1 + self.window_samples // self.hop_length
+
+    @property
+    def window_samples(self) -> int:
+        return round(self.window_s * self.audio_rate)
+
+    @property
+    def proprio_steps(self) -> int:
+        return max(1, round(self.window_s * self.proprio_hz))
+
+
+def sample_frame_indices(
+    frame_times: np.ndarray,
+    end_time: float,
+    sample_hz: float = 0.125,
+    max_frames: int | None = None,
+    include_end_frame: bool = True,
+) -> np.ndarray:
+    """Indices of the frames the visual stage sees, ascending, none later than ``end_time``."""
+    times = np.asarray(frame_times, dtype=np.float64)
+    usable = int(np.searchsorted(times, end_time, side="right"))
+    if usable == 0:
+        return np.array([0], dtype=np.int64) if len(times) else np.array([], dtype=np.int64)
+    targets = np.arange(0.0, end_time + 1e-9, 1.0 / sample_hz)
+    picked = np.searchsorted(times[:usable], targets, side="right") - 1
+    picked = np.clip(picked, 0, usable - 1)
+    if include_end_frame:
+        picked = np.append(picked, usable - 1)
+    picked = np.unique(picked)
+    if max_frames is not None and len(picked) > max_frames:
+        keep = np.unique(np.round(np.linspace(0, len(picked) - 1, max_frames)).astype(int))
+        picked = picked[keep]
+    return picked.astype(np.int64)
+
+
+def crop_and_resize(
+    frame: np.ndarray, crop_box: tuple[int, int, int, int] | None = None, size: int = 224
+) -> np.ndarray:
+    """Crop ``frame`` (``crop_box`` or the centred square) and scale it to ``size``×``size``."""
+    height, width = frame.shape[:2]
+    if crop_box is None:
+        side = min(height, width)
+        x, y, w, h = (width - side) // 2, (height - side) // 2, side, side
+    else:
+        x, y, w, h = crop_box
+        if x + w > width or y + h > height:
+            raise ValueError(f"crop_box {crop_box} does not fit a {width}x{height} frame")
+    crop = frame[y : y + h, x : x + w]
+    return cv2.resize(crop, (size, size), interpolation=cv2.INTER_AREA)
+
+
+def pixel_dropout(image: np.ndarray, p: float, rng: np.random.Generator) -> np.ndarray:
+    """Set each pixel of an ``[H, W, C]`` image to zero with probability ``p`` (a copy)."""
+    if not 0.0 <= p <= 1.0:
+        raise ValueError(f"pixel-dropout probability must be in [0, 1], got {p}")
+    if p == 0.0:
+        return image.copy()
+    keep = rng.random(image.shape[:2]) >= p
+    return image * keep[..., None].astype(image.dtype)
+
+
+def noise_rng(seed: int, episode_id: str, frame_index: int) -> np.random.Generator:
+    """The generator for one frame's noise: independent of which other frames are processed."""
+    episode_key = int.from_bytes(hashlib.sha256(episode_id.encode()).digest()[:8], "little")
+    return np.random.default_rng(np.random.SeedSequence([int(seed), episode_key, int(frame_index)]))
+
+
+def imagenet_normalize(images: np.ndarray) -> np.ndarray:
+    """uint8 ``[T, H, W, 3]`` RGB → float32 ``[T, 3, H, W]`` with ImageNet mean and std."""
+    scaled = images.astype(np.float32) / 255.0
+    normalized = (scaled - IMAGENET_MEAN) / IMAGENET_STD
+    return np.ascontiguousarray(normalized.transpose(0, 3, 1, 2))
+
+
+def visual_frames(
+    episode: Episode, config: PreprocessConfig, noise_p: float = 0.0, noise_seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """The sampled frame indices and their cropped, noised 224×224 uint8 images ``[T, S, S, 3]``."""
+    episode.require(["frames"])
+    indices = sample_frame_indices(
+        episode.frame_times, episode.end_time, config.sample_hz, config.max_frames, config.include_end_frame
+    )
+    images = np.stack([crop_and_resize(episode.frames[int(i)], config.crop_box, config.image_size) for i in indices])
+    if noise_p > 0:
+        images = np.stack(
+            [
+                pixel_dropout(img, noise_p, noise_rng(noise_seed, episode.id, int(i)))
+                for img, i in zip(images, indices, strict=True)
+            ]
+        )
+    return indices, images
+
+
+def audio_window(audio: np.ndarray, sample_rate: int, end_time: float, config: PreprocessConfig) -> np.ndarray:
+    """The ``window_s`` seconds of audio ending at ``end_time``, at ``audio_rate``, zero-padded at the start."""
+    import librosa  # imported here: librosa's first import compiles numba code (slow), only MFCC users pay it
+
+    waveform = np.asarray(audio, dtype=np.float32)
+    if sample_rate != config.audio_rate:
+        waveform = librosa.resample(waveform, orig_sr=sample_rate, target_sr=config.audio_rate)
+    end = min(len(waveform), round(end_time * config.audio_rate))
+    start = end - config.window_samples
+    window = waveform[max(0, start) : end]
+    if start < 0:
+        window = np.concatenate([np.zeros(-start, dtype=np.float32), window])
+    return window
+
+
+def mfcc_features(episode: Episode, config: PreprocessConfig) -> np.ndarray:
+    """MFCC matrix ``[n_mfcc, config.mfcc_frames]`` of the audio window ending at identification."""
+    import librosa
+
+    episode.require(["audio"])
+    window = audio_window(episode.audio, episode.sample_rate, episode.end_time, config)
+    mfcc = librosa.feature.mfcc(
+        y=window, sr=config.audio_rate, n_mfcc=config.n_mfcc, n_fft=config.n_fft, hop_length=config.hop_length
+    )
+    return mfcc.astype(np.float32)
+
+
+def resample_signals(times: np.ndarray, values: np.ndarray, end_time: float, window_s: float, steps: int) -> np.ndarray:
+    """Signals ``[N, C]`` sampled at ``times`` → ``[C, steps]`` on a uniform grid over the window."""
+    grid = np.linspace(end_time - window_s, end_time, steps, endpoint=True)
+    values = np.asarray(values, dtype=np.float64)
+    return np.stack([np.interp(grid, times, values[:, c]) for c in range(values.shape[1])]).astype(np.float32)
+
+
+def proprio_features(episode: Episode, config: PreprocessConfig) -> np.ndarray:
+    """Gripper openness and force ``[2, proprio_steps]`` over the window ending at identification."""
+    episode.require(["proprio"])
+    return resample_signals(
+        episode.proprio_times, episode.proprio, episode.end_time, config.window_s, config.proprio_steps
+    )

@@ -1,0 +1,76 @@
+"""Shared fixtures: small, synthetic episodes and native datasets built in the test itself."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from clue_ai.data import DatasetWriter, Episode
+
+PAPER_CLASSES = ["SAFE", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA"]
+
+
+def make_episode(
+    episode_id: str = "ep0",
+    label: str = "SAFE",
+    seed: int = 0,
+    n_frames: int = 6,
+    frame_hz: float = 1.0,
+    size: tuple[int, int] = (48, 64),
+    duration: float | None = None,
+    sample_rate: int = 8000,
+    proprio_hz: float = 50.0,
+    depth: bool = False,
+    anomaly_time: float | None = None,
+    detection_time: float | None = None,
+) -> Episode:
+    """A random but valid episode with every stream; times start at 0."""
+    rng = np.random.default_rng(seed)
+    duration = duration if duration is not None else n_frames / frame_hz
+    frame_times = np.arange(n_frames) / frame_hz
+    n_audio = int(duration * sample_rate)
+    n_proprio = int(duration * proprio_hz)
+    proprio_times = np.arange(n_proprio) / proprio_hz
+    proprio = np.stack([rng.uniform(0, 1, n_proprio), rng.uniform(0, 20, n_proprio)], axis=1).astype(np.float32)
+    return Episode(
+        id=episode_id,
+        label=label,
+        task="pick-place",
+        frames=rng.integers(0, 256, (n_frames, *size, 3), dtype=np.uint8),
+        frame_times=frame_times,
+        depth=rng.integers(0, 5000, (n_frames, *size), dtype=np.uint16) if depth else None,
+        audio=rng.normal(0, 0.1, n_audio).astype(np.float32),
+        sample_rate=sample_rate,
+        proprio=proprio,
+        proprio_times=proprio_times,
+        anomaly_time=anomaly_time,
+        detection_time=detection_time,
+        meta={"source": "test", "seed": seed},
+    )
+
+
+def write_dataset(root: Path, episodes: list[Episode], classes: list[str] | None = None, **kwargs) -> Path:
+    writer = DatasetWriter(root, name="test", classes=classes or PAPER_CLASSES, **kwargs)
+    for episode in episodes:
+        writer.write(episode)
+    writer.finalize()
+    return root
+
+
+@pytest.fixture
+def small_dataset(tmp_path: Path) -> Path:
+    """Two episodes per paper class, all streams present."""
+    episodes = [
+        make_episode(
+            f"{label.lower()}-{k}",
+            label,
+            seed=10 * i + k,
+            anomaly_time=None if label == "SAFE" else 2.0,
+            detection_time=None if label == "SAFE" else 3.5,
+        )
+        for i, label in enumerate(PAPER_CLASSES)
+        for k in range(2)
+    ]
+    return write_dataset(tmp_path / "ds", episodes)
