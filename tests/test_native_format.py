@@ -38,7 +38,7 @@ def test_absent_modalities_stay_absent(tmp_path):
     write_dataset(tmp_path / "ds", [episode])
     loaded = Dataset.open(tmp_path / "ds").load("noprop")
     assert loaded.proprio is None and loaded.modalities == ("frames", "audio")
-    with pytest.raises(DataError, match="noprop.*proprio"):
+    with pytest.raises(DataError, match=r"noprop.*proprio"):
         loaded.require(["frames", "proprio"])
 
 
@@ -97,7 +97,7 @@ def test_dataset_opens_without_reading_episodes(tmp_path):
     dataset = Dataset.open(root)
     assert dataset.ids == ["e0", "e1", "e2"]
     assert dataset.meta("e0").label == "SAFE"
-    with pytest.raises(DataError, match="e1/meta.json: invalid JSON"):
+    with pytest.raises(DataError, match=r"e1/meta\.json: invalid JSON"):
         dataset.meta("e1")
 
 
