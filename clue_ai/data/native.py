@@ -67,6 +67,8 @@ FIELD_FILES = {
 """Which file holds each Episode field, so problems found in memory name the file on disk."""
 
 FRAME_CODECS = {"png": ".png", "jpg": ".jpg"}
+AUDIO_SUBTYPES = ("FLOAT", "PCM_24", "PCM_16")
+"""WAV sample formats: FLOAT is lossless for float32 waveforms; PCM_16 halves the size."""
 
 
 class DatasetInfo(BaseModel):
@@ -255,6 +257,8 @@ def mean_rate(times: np.ndarray | None) -> float | None:
 class DatasetWriter:
     """Writes a native dataset one episode at a time; safe to resume and to share across processes.
 
+    ``frame_codec`` png is lossless; jpg (``jpeg_quality``) is several times smaller. ``audio_subtype``
+    FLOAT keeps float32 audio exactly; PCM_16 halves the size at 16-bit resolution.
     Create it once in the driving process (it writes ``dataset.yaml``), hand it (it pickles) to
     worker processes that call :meth:`write`, then call :meth:`finalize` to stamp the fingerprint.
     """
@@ -268,6 +272,7 @@ class DatasetWriter:
         provenance: Mapping[str, Any] | None = None,
         frame_codec: str = "png",
         jpeg_quality: int = 95,
+        audio_subtype: str = "FLOAT",
         resume: bool = False,
     ):
         if frame_codec not in FRAME_CODECS:
@@ -275,6 +280,9 @@ class DatasetWriter:
         self.root = Path(root)
         self.frame_codec = frame_codec
         self.jpeg_quality = int(jpeg_quality)
+        if audio_subtype not in AUDIO_SUBTYPES:
+            raise DataError(Problem(f"unknown audio subtype {audio_subtype!r}; choose from {list(AUDIO_SUBTYPES)}"))
+        self.audio_subtype = audio_subtype
         try:
             self.info = DatasetInfo(
                 name=name, classes=list(classes), sensors=dict(sensors or {}), provenance=dict(provenance or {})
@@ -335,7 +343,7 @@ class DatasetWriter:
             streams["frames"] = self._write_frames(episode, folder)
         if episode.audio is not None:
             audio = np.asarray(episode.audio, dtype=np.float32)
-            sf.write(folder / AUDIO_FILE, audio, int(episode.sample_rate), subtype="FLOAT")
+            sf.write(folder / AUDIO_FILE, audio, int(episode.sample_rate), subtype=self.audio_subtype)
             streams["audio"] = {"sample_rate": int(episode.sample_rate), "samples": len(audio)}
         if episode.proprio is not None:
             proprio = np.asarray(episode.proprio, dtype=np.float32)
