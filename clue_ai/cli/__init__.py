@@ -7,6 +7,7 @@ import click
 from clue_ai import __version__
 from clue_ai.cli.common import CliState, ClueAIGroup
 from clue_ai.cli.dataset import dataset_group
+from clue_ai.cli.methods import methods_group
 
 
 @click.group(cls=ClueAIGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -19,3 +20,4 @@ def main(ctx: click.Context, quiet: bool) -> None:
 
 
 main.add_command(dataset_group)
+main.add_command(methods_group)
