@@ -14,14 +14,14 @@ tables:
       AlexNet:          {precision: [94.63, 2.57], recall: [93.91, 2.71], f1: [93.88, 2.76]}
       VGG16:            {precision: [94.90, 2.23], recall: [94.34, 2.21], f1: [94.34, 2.26]}
   time_elapsed:         # Table "Time elapsed (sec) during training and testing"
-    columns: [train_seconds, test_seconds]
+    columns: [train_seconds_per_epoch, test_seconds]  # the text: train time is for one epoch
     rows:
-      ResNet18 w/ AP:   {train_seconds: [7.43, 0.05], test_seconds: [0.33, 0.01]}
-      ResNet18 w/o AP:  {train_seconds: [10.39, 0.04], test_seconds: [1.12, 0.01]}
-      ResNet101 w/ AP:  {train_seconds: [11.35, 0.07], test_seconds: [1.22, 0.03]}
-      ResNet101 w/o AP: {train_seconds: [18.89, 0.08], test_seconds: [2.38, 0.04]}
-      AlexNet:          {train_seconds: [7.12, 0.05], test_seconds: [0.21, 0.01]}
-      VGG16:            {train_seconds: [11.77, 0.07], test_seconds: [1.20, 0.03]}
+      ResNet18 w/ AP:   {train_seconds_per_epoch: [7.43, 0.05], test_seconds: [0.33, 0.01]}
+      ResNet18 w/o AP:  {train_seconds_per_epoch: [10.39, 0.04], test_seconds: [1.12, 0.01]}
+      ResNet101 w/ AP:  {train_seconds_per_epoch: [11.35, 0.07], test_seconds: [1.22, 0.03]}
+      ResNet101 w/o AP: {train_seconds_per_epoch: [18.89, 0.08], test_seconds: [2.38, 0.04]}
+      AlexNet:          {train_seconds_per_epoch: [7.12, 0.05], test_seconds: [0.21, 0.01]}
+      VGG16:            {train_seconds_per_epoch: [11.77, 0.07], test_seconds: [1.20, 0.03]}
   comparative:          # Table "Comparative performance analysis of different methods"
     columns: [precision, recall, f1]
     rows:

@@ -8,7 +8,15 @@ from dataclasses import dataclass
 
 import click
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from clue_ai.errors import ClueAIError
 
@@ -34,8 +42,8 @@ def state() -> CliState:
 
 
 @contextmanager
-def progress_bar(description: str, total: int | None) -> Iterator[callable]:
-    """A rich progress bar on stderr (hidden with ``--quiet``); yields ``advance(n=1)``."""
+def progress_bar(description: str, total: int | None) -> Iterator[Ticker]:
+    """A rich progress bar on stderr (hidden with ``--quiet``); yields a :class:`Ticker` (``advance(n=1)``)."""
     columns = [
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -44,8 +52,21 @@ def progress_bar(description: str, total: int | None) -> Iterator[callable]:
         TimeRemainingColumn(),
     ]
     with Progress(*columns, console=state().err, transient=False) as bar:
-        task = bar.add_task(description, total=total)
-        yield lambda n=1: bar.advance(task, n)
+        yield Ticker(bar, bar.add_task(description, total=total))
+
+
+@dataclass
+class Ticker:
+    """Advances one progress-bar task; ``set_total`` for work whose size is known only later."""
+
+    bar: Progress
+    task: TaskID
+
+    def __call__(self, n: int = 1) -> None:
+        self.bar.advance(self.task, n)
+
+    def set_total(self, total: int) -> None:
+        self.bar.update(self.task, total=total)
 
 
 class ClueAIGroup(click.Group):

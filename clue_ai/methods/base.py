@@ -14,7 +14,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, get_args
 
 import numpy as np
 from pydantic import BaseModel, ValidationError
@@ -30,6 +30,18 @@ Advance = Callable[..., None]
 def no_progress(description: str, total: int | None = None) -> Iterator[Advance]:
     """The default progress reporter: does nothing."""
     yield lambda n=1: None
+
+
+@dataclass(frozen=True)
+class Explanation:
+    """Why a method decided as it did for one frame: the image it saw and a class activation map."""
+
+    episode: str
+    frame_index: int  # index into the episode's frames
+    target: str  # the class explained
+    image: np.ndarray  # uint8 [S, S, 3], the cropped frame the backbone saw
+    heatmap: np.ndarray  # float32 [S, S] in [0, 1]
+    probabilities: dict[str, float]
 
 
 @dataclass
@@ -82,6 +94,17 @@ class Method(ABC):
         proba = self.predict_proba(episodes, ctx)
         return [ctx.classes[i] for i in np.argmax(proba, axis=1)]
 
+    @property
+    def provenance(self) -> dict[str, Any]:
+        """Where pretrained parts came from (e.g. backbone weights); recorded with every result."""
+        return {}
+
+    def explain(
+        self, episode: Episode, ctx: MethodContext, frame: int | None = None, target: str | None = None
+    ) -> Explanation:
+        """A class activation map for one frame; methods without one say so."""
+        raise ConfigError(f"method {self.name!r} cannot explain its decisions (it has no class activation maps)")
+
     @classmethod
     def search_space(cls, trial: Any) -> dict[str, Any]:
         """Parameter overrides suggested by an Optuna ``trial``; the default tunes nothing."""
@@ -95,7 +118,8 @@ def describe_params(params_type: type[BaseModel]) -> list[tuple[str, str, Any, s
     """(name, type, default, description) of each parameter, for help texts and error messages."""
     rows = []
     for name, info in params_type.model_fields.items():
-        annotation = getattr(info.annotation, "__name__", None) or str(info.annotation).replace("typing.", "")
+        plain = isinstance(info.annotation, type) and not get_args(info.annotation)  # int, not list[int]
+        annotation = info.annotation.__name__ if plain else str(info.annotation).replace("typing.", "")
         rows.append((name, annotation, info.get_default(call_default_factory=True), info.description or ""))
     return rows
 

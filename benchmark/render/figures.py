@@ -1,0 +1,114 @@
+"""The paper's figures, drawn with matplotlib from aggregated run results."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from clue_ai.metrics import MeanStd
+
+METRIC_NAMES = {"precision": "Precision", "recall": "Recall", "f1": "F-score", "accuracy": "Accuracy"}
+
+
+def _png(fig) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=130, bbox_inches="tight")
+    plt.close(fig)
+    return buffer.getvalue()
+
+
+def _draw_confusion(ax, matrix: np.ndarray, classes: Sequence[str], title: str) -> None:
+    ax.imshow(matrix, vmin=0, vmax=1, cmap="Blues")
+    ax.set_xticks(range(len(classes)), classes, rotation=45, ha="right", fontsize=8)
+    ax.set_yticks(range(len(classes)), classes, fontsize=8)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    ax.set_title(title, fontsize=10)
+    for i in range(len(classes)):
+        for j in range(len(classes)):
+            value = matrix[i, j]
+            ax.text(
+                j, i, f"{value:.2f}", ha="center", va="center", fontsize=7, color="white" if value > 0.5 else "black"
+            )
+
+
+def confusion_png(matrix: np.ndarray, classes: Sequence[str], title: str) -> bytes:
+    """One row-normalised confusion matrix."""
+    fig, ax = plt.subplots(figsize=(4.6, 4.2))
+    _draw_confusion(ax, np.asarray(matrix), classes, title)
+    return _png(fig)
+
+
+def confusion_grid_png(matrices: Mapping[str, np.ndarray], classes: Sequence[str]) -> bytes:
+    """Mean normalised confusion matrices side by side, one per variant (the paper's Fig. 7)."""
+    n = len(matrices)
+    cols = min(n, 2)
+    rows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(4.8 * cols, 4.4 * rows), squeeze=False)
+    for ax, (label, matrix) in zip(axes.flat, matrices.items(), strict=False):
+        _draw_confusion(ax, matrix, classes, label)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def noise_bars_png(levels: Sequence[float], f1: Sequence[MeanStd], title: str) -> bytes:
+    """F-score (± std) per pixel-dropout probability (the paper's noise figure)."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    means = [100 * v.mean for v in f1]
+    stds = [100 * v.std for v in f1]
+    ax.bar([f"{p:.1f}" for p in levels], means, yerr=stds, capsize=3, color="0.45")
+    ax.set_xlabel("pixel-dropout probability on test images")
+    ax.set_ylabel("F-score (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title(title, fontsize=10)
+    ax.grid(axis="y", alpha=0.3)
+    return _png(fig)
+
+
+def metric_bars_png(results: Mapping[str, Mapping[str, MeanStd]], metrics: Sequence[str], title: str) -> bytes:
+    """Grouped bars: per metric, one bar per variant (the paper's audio-kernel figure)."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    variants = list(results)
+    width = 0.8 / max(1, len(variants))
+    shades = np.linspace(0.75, 0.3, len(variants))
+    x = np.arange(len(metrics))
+    for k, variant in enumerate(variants):
+        means = [100 * results[variant][m].mean for m in metrics]
+        stds = [100 * results[variant][m].std for m in metrics]
+        ax.bar(
+            x + (k - (len(variants) - 1) / 2) * width,
+            means,
+            width,
+            yerr=stds,
+            capsize=3,
+            color=str(shades[k]),
+            label=variant,
+        )
+    ax.set_xticks(x, [METRIC_NAMES.get(m, m) for m in metrics])
+    ax.set_ylabel("score (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title(title, fontsize=10)
+    ax.grid(axis="y", alpha=0.3)
+    return _png(fig)
+
+
+def gradcam_png(image: np.ndarray, heatmap: np.ndarray, title: str) -> bytes:
+    """The camera frame beside its class activation map overlaid on it (the paper's Grad-CAM figure)."""
+    fig, axes = plt.subplots(1, 2, figsize=(8, 4))
+    axes[0].imshow(image)
+    axes[0].set_title("camera frame", fontsize=10)
+    axes[1].imshow(image)
+    axes[1].imshow(heatmap, cmap="jet", alpha=0.45, vmin=0, vmax=1)
+    axes[1].set_title(title, fontsize=10)
+    for ax in axes:
+        ax.axis("off")
+    return _png(fig)

@@ -1,0 +1,183 @@
+"""The benchmark runner: specs → planned runs → skip what is recorded → execute the rest → MLflow.
+
+Runs are independent (variant × seed). The driver resolves each spec's dataset (simulating the
+profile's default dataset when it is absent and allowed), creates the MLflow experiment and the
+variants' parent runs, deletes seed runs that never finished (an interrupted reproduction), skips
+runs whose config hash is already recorded, and hands the rest to an executor: in this process
+(``workers=1``) or a local process pool. A failing run is reported with its config and does not
+stop the others.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import subprocess
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from benchmark.execute import RunEnv, execute_run, threads_per_worker
+from benchmark.spec import Profile, RunConfig, Spec, expand, load_profile
+from clue_ai import __version__
+from clue_ai.data import Dataset
+from clue_ai.errors import ConfigError
+from clue_ai.features.store import default_cache_dir, default_device
+from clue_ai.tracking import DEFAULT_ARTIFACTS, Tracker, resolve_tracking_uri
+
+log = logging.getLogger("clue_ai.bench")
+
+
+@dataclass
+class BenchOptions:
+    """Where the runner reads and writes, and how it executes."""
+
+    profile: str = "quick"
+    workers: int = 1
+    tracking_uri: str | None = None
+    workdir: Path = Path(".")
+    data_dir: Path = Path("data")
+    cache_dir: Path = field(default_factory=default_cache_dir)
+    simulate_missing: bool = True
+    device: str = field(default_factory=default_device)
+
+    @property
+    def resolved_tracking_uri(self) -> str:
+        return resolve_tracking_uri(self.tracking_uri, self.workdir)
+
+    @property
+    def artifact_root(self) -> str | None:
+        """Local artifact folder beside the default SQLite store; a server keeps its own."""
+        if self.tracking_uri:
+            return None
+        return (self.workdir / DEFAULT_ARTIFACTS).resolve().as_uri()
+
+
+@dataclass
+class RunFailure:
+    run: RunConfig
+    error: str
+
+
+@dataclass
+class BenchResult:
+    planned: int = 0
+    skipped: int = 0
+    executed: int = 0
+    removed_unfinished: int = 0
+    failures: list[RunFailure] = field(default_factory=list)
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, cwd=Path(__file__).parent
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def resolve_dataset(spec: Spec, profile: Profile, options: BenchOptions, progress=None) -> Path:
+    """The dataset folder a spec runs on under the profile, simulated first if absent and allowed."""
+    source = profile.datasets.get(spec.dataset)
+    if source is None:
+        path = Path(spec.dataset)
+        if not (path / "dataset.yaml").is_file():
+            raise ConfigError(
+                f"spec {spec.name}: dataset {spec.dataset!r} is neither a dataset of profile "
+                f"{options.profile!r} ({sorted(profile.datasets)}) nor a native dataset folder"
+            )
+        return path
+    path = options.data_dir / source.path
+    if (path / "dataset.yaml").is_file() and Dataset.open(path).info.fingerprint:
+        return path
+    if source.simulate is None or not options.simulate_missing:
+        raise ConfigError(f"spec {spec.name}: dataset {path} is missing (simulate it with `clue-ai simulate`)")
+    from clue_ai.sim import generate_dataset
+
+    log.info("simulating %s into %s", spec.dataset, path)
+    generate_dataset(path, **source.simulate, progress=progress)
+    return path
+
+
+def plan(spec: Spec, options: BenchOptions, progress=None) -> list[RunConfig]:
+    profile = load_profile(options.profile)
+    path = resolve_dataset(spec, profile, options, progress)
+    dataset = Dataset.open(path)
+    return expand(spec, options.profile, profile, path.resolve(), dataset.fingerprint, dataset.classes)
+
+
+def run_specs(
+    specs: Sequence[Spec],
+    options: BenchOptions,
+    on_run_done: Callable[[RunConfig, str | None], None] | None = None,
+    progress=None,
+    on_planned: Callable[[int], None] | None = None,
+) -> BenchResult:
+    """Plan every spec, skip recorded runs, execute the rest; ``on_run_done(run, error)`` after each."""
+    tracker = Tracker(options.resolved_tracking_uri, options.artifact_root)
+    result = BenchResult()
+    todo: list[tuple[RunConfig, RunEnv]] = []
+    base_tags = {
+        "git_commit": git_commit(),
+        "clue_ai_version": __version__,
+        "profile": options.profile,
+        "device": options.device,
+    }
+    threads = threads_per_worker(options.workers)
+    for spec in specs:
+        runs = plan(spec, options, progress)
+        result.planned += len(runs)
+        experiment_id = tracker.experiment_id(spec.name)
+        result.removed_unfinished += tracker.delete_unfinished(experiment_id)
+        done = tracker.finished_hashes(experiment_id)
+        parents: dict[str, str] = {}
+        for run in runs:
+            if run.config_hash in done:
+                result.skipped += 1
+                continue
+            if run.variant_hash not in parents:
+                tags = {**base_tags, "variant": run.variant, "method": run.method, "spec": spec.name}
+                parents[run.variant_hash] = tracker.parent_run_id(experiment_id, run.variant_hash, run.variant, tags)
+            env = RunEnv(
+                tracking_uri=options.resolved_tracking_uri,
+                experiment_id=experiment_id,
+                parent_id=parents[run.variant_hash],
+                cache_dir=str(Path(options.cache_dir).resolve()),
+                device=options.device,
+                torch_threads=threads if options.workers > 1 else None,
+                tags={**base_tags, "spec": spec.name},
+            )
+            todo.append((run, env))
+    if on_planned:
+        on_planned(len(todo))
+    for run, error in _execute(todo, options.workers):
+        if error is None:
+            result.executed += 1
+        else:
+            result.failures.append(RunFailure(run, error))
+            log.error("run failed: %s seed %s of %s (%s): %s", run.variant, run.seed, run.spec, run.config_hash, error)
+        if on_run_done:
+            on_run_done(run, error)
+    return result
+
+
+def _execute(todo: list[tuple[RunConfig, RunEnv]], workers: int):
+    """Yield ``(run, error-or-None)`` as runs complete, in this process or a process pool."""
+    if workers <= 1:
+        for run, env in todo:
+            try:
+                execute_run(run, env)
+                yield run, None
+            except Exception as error:  # one failing run must not lose the others
+                yield run, f"{type(error).__name__}: {error}"
+        return
+    context = multiprocessing.get_context("spawn")  # torch and forked OpenMP pools do not mix
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = {pool.submit(execute_run, run, env): run for run, env in todo}
+        for future in as_completed(futures):
+            run = futures[future]
+            error = future.exception()
+            yield run, None if error is None else f"{type(error).__name__}: {error}"

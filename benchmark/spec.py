@@ -1,0 +1,279 @@
+"""Experiment specs: one YAML per paper table or figure, validated, scaled by a profile, expanded into runs.
+
+A spec names its dataset, seeds, split, the variants it compares (a registered method plus
+parameter overrides), the test-time noise levels and the outputs to render. A *profile* scales it:
+``paper`` (10 seeds, 40 epochs, the 249-episode dataset) or ``quick`` (minutes on a laptop CPU);
+see ``benchmark/profiles.yaml``. Expansion gives one :class:`RunConfig` per (variant, seed), each
+with a hash of everything that determines its result, so recorded runs are recognised and skipped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from clue_ai.errors import ConfigError
+from clue_ai.methods import get_method, validate_params
+from clue_ai.preprocess import PreprocessConfig
+
+SPEC_DIR = Path(__file__).parent / "specs"
+PROFILES_FILE = Path(__file__).parent / "profiles.yaml"
+METRICS = ("precision", "recall", "f1", "accuracy", "train_seconds", "train_seconds_per_epoch", "test_seconds")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Variant(_Strict):
+    """One row of a table or bar of a figure: a method with parameter overrides."""
+
+    label: str = Field(min_length=1)
+    method: str | None = None  # defaults to the spec's method
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class Output(_Strict):
+    """What to render from the spec's runs."""
+
+    kind: Literal["table", "confusion", "noise_bars", "metric_bars", "gradcam"]
+    name: str = Field(min_length=1, description="file stem under reports/tables or reports/figures")
+    metrics: list[str] = Field(default_factory=lambda: ["precision", "recall", "f1"])
+    variants: list[str] | None = None  # subset of variant labels, in order; None = all
+    paper: str | None = None  # key in benchmark/paper_results.yaml
+    target_class: str | None = None  # gradcam: the class whose episode is explained
+
+    @field_validator("metrics")
+    @classmethod
+    def _known_metrics(cls, metrics: list[str]) -> list[str]:
+        unknown = [m for m in metrics if m not in METRICS]
+        if unknown:
+            raise ValueError(f"unknown metrics {unknown}; choose from {list(METRICS)}")
+        return metrics
+
+
+class Spec(_Strict):
+    name: str = Field(pattern=r"^[a-z0-9_]+$")
+    title: str
+    dataset: str = "default"  # a dataset name of the profile, or a path to a native dataset
+    seeds: int = Field(10, ge=1)
+    test_size: float = Field(0.2, gt=0, lt=1)
+    method: str = "clue-ai"
+    params: dict[str, Any] = Field(default_factory=dict)  # shared by every variant
+    preprocess: dict[str, Any] = Field(default_factory=dict)
+    test_noise: list[float] = Field(default_factory=lambda: [0.0])
+    noise_seed: int = 0
+    variants: list[Variant] = Field(min_length=1)
+    outputs: list[Output] = Field(default_factory=list)
+
+    @field_validator("test_noise")
+    @classmethod
+    def _noise_levels(cls, levels: list[float]) -> list[float]:
+        bad = [p for p in levels if not 0 <= p <= 1]
+        if bad or not levels:
+            raise ValueError(f"noise levels must be in [0, 1] and non-empty, got {levels}")
+        return levels
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Spec:
+        labels = [v.label for v in self.variants]
+        duplicates = sorted({label for label in labels if labels.count(label) > 1})
+        if duplicates:
+            raise ValueError(f"duplicate variant labels {duplicates}")
+        for output in self.outputs:
+            missing = [v for v in output.variants or [] if v not in labels]
+            if missing:
+                raise ValueError(f"output {output.name!r} names variants {missing} that the spec does not define")
+        return self
+
+
+class DatasetSource(_Strict):
+    """Where a profile's named dataset lives and how to simulate it when absent."""
+
+    path: str
+    simulate: dict[str, Any] | None = None  # keyword arguments of clue_ai.sim.generate_dataset
+
+
+class Profile(_Strict):
+    seeds: int | None = Field(None, ge=1)  # caps the spec's seed count
+    params: dict[str, dict[str, Any]] = Field(default_factory=dict)  # per method name
+    datasets: dict[str, DatasetSource] = Field(default_factory=dict)
+    test_noise: list[float] | None = None
+    description: str = ""
+
+
+class RunConfig(BaseModel):
+    """One independent run: a variant on one seed. Everything that determines its result is here."""
+
+    model_config = ConfigDict(frozen=True)
+
+    spec: str
+    variant: str
+    method: str
+    params: dict[str, Any]
+    seed: int
+    dataset_path: str
+    dataset_fingerprint: str
+    test_size: float
+    preprocess: dict[str, Any]
+    test_noise: list[float]
+    noise_seed: int
+    explain_class: str | None = None
+    profile: str
+
+    @property
+    def config_hash(self) -> str:
+        """SHA-256 of the result-determining fields (not the spec or profile name, not paths)."""
+        keyed = self.model_dump(exclude={"spec", "variant", "profile", "dataset_path"})
+        return hashlib.sha256(json.dumps(keyed, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    @property
+    def variant_hash(self) -> str:
+        """Identifies the variant across its seeds (the parent run)."""
+        keyed = self.model_dump(exclude={"spec", "variant", "profile", "dataset_path", "seed"})
+        return hashlib.sha256(json.dumps(keyed, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _format_errors(error: ValidationError, file: str) -> list[str]:
+    return [f"{file}: {'.'.join(map(str, e['loc'])) or '(top level)'}: {e['msg']}" for e in error.errors()]
+
+
+def _read_yaml(path: Path) -> Any:
+    try:
+        return yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such spec file") from None
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{path}: invalid YAML: {error}") from None
+
+
+def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
+    raw = _read_yaml(path) or {}
+    try:
+        return {name: Profile(**body) for name, body in raw.items()}
+    except ValidationError as error:
+        raise ConfigError("\n".join(_format_errors(error, str(path)))) from None
+
+
+def load_profile(name_or_path: str) -> Profile:
+    """One of the suite's profiles by name, or a YAML file holding one profile's fields."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml"):
+        raw = _read_yaml(path) or {}
+        try:
+            return Profile(**raw)
+        except ValidationError as error:
+            raise ConfigError("\n".join(_format_errors(error, str(path)))) from None
+    profiles = load_profiles()
+    if name_or_path not in profiles:
+        raise ConfigError(f"unknown profile {name_or_path!r}; choose from {sorted(profiles)} or give a YAML file")
+    return profiles[name_or_path]
+
+
+def resolve_spec_path(name_or_path: str | Path) -> Path:
+    """A spec file path, or the name of one of the suite's own specs (``benchmark/specs/NAME.yaml``)."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        return path
+    candidate = SPEC_DIR / f"{name_or_path}.yaml"
+    if not candidate.exists():
+        known = ", ".join(sorted(p.stem for p in SPEC_DIR.glob("*.yaml")))
+        raise ConfigError(f"no spec {name_or_path!r}: not a file, and not one of the suite's specs ({known})")
+    return candidate
+
+
+def spec_problems(path: Path) -> tuple[Spec | None, list[str]]:
+    """The parsed spec and every problem with it: schema, unknown methods, invalid parameters."""
+    raw = _read_yaml(path)
+    if not isinstance(raw, dict):
+        return None, [f"{path}: a spec must be a mapping of fields"]
+    try:
+        spec = Spec(**raw)
+    except ValidationError as error:
+        return None, _format_errors(error, str(path))
+    problems = []
+    for variant in spec.variants:
+        method_name = variant.method or spec.method
+        try:
+            method = get_method(method_name)
+            validate_params(method, {**spec.params, **variant.params})
+        except ConfigError as error:
+            problems.append(f"{path}: variant {variant.label!r}: {error}")
+    try:
+        PreprocessConfig(**spec.preprocess)
+    except ValidationError as error:
+        problems += _format_errors(error, f"{path}: preprocess")
+    return spec, problems
+
+
+def load_spec(name_or_path: str | Path) -> Spec:
+    """A validated spec; a :class:`ConfigError` lists every problem at once."""
+    path = resolve_spec_path(name_or_path)
+    spec, problems = spec_problems(path)
+    if problems:
+        raise ConfigError("\n".join(problems))
+    return spec
+
+
+def expand(
+    spec: Spec,
+    profile_name: str,
+    profile: Profile,
+    dataset_path: Path,
+    fingerprint: str,
+    classes: list[str],
+) -> list[RunConfig]:
+    """The spec's runs under ``profile``: variants × seeds, parameters validated and completed with defaults."""
+    seeds = min(spec.seeds, profile.seeds) if profile.seeds else spec.seeds
+    noise = profile.test_noise if profile.test_noise is not None and len(spec.test_noise) > 1 else spec.test_noise
+    preprocess = PreprocessConfig(**spec.preprocess).model_dump(mode="json")
+    explain = next((o.target_class for o in spec.outputs if o.kind == "gradcam"), None)
+    if explain is not None and explain not in classes:
+        raise ConfigError(f"spec {spec.name}: gradcam class {explain!r} is not one of the dataset's classes {classes}")
+    runs = []
+    for variant in spec.variants:
+        method_name = variant.method or spec.method
+        method = get_method(method_name)
+        overrides = {**spec.params, **profile.params.get(method_name, {}), **variant.params}
+        params = validate_params(method, overrides).model_dump(mode="json")
+        for seed in range(seeds):
+            runs.append(
+                RunConfig(
+                    spec=spec.name,
+                    variant=variant.label,
+                    method=method_name,
+                    params=params,
+                    seed=seed,
+                    dataset_path=str(dataset_path),
+                    dataset_fingerprint=fingerprint,
+                    test_size=spec.test_size,
+                    preprocess=preprocess,
+                    test_noise=list(noise),
+                    noise_seed=spec.noise_seed,
+                    explain_class=explain,
+                    profile=profile_name,
+                )
+            )
+    return runs
+
+
+__all__ = [
+    "METRICS",
+    "DatasetSource",
+    "Output",
+    "Profile",
+    "RunConfig",
+    "Spec",
+    "Variant",
+    "expand",
+    "load_profile",
+    "load_profiles",
+    "load_spec",
+    "resolve_spec_path",
+    "spec_problems",
+]

@@ -1,0 +1,12 @@
+name: comparative
+title: Comparative performance analysis of different methods
+dataset: default
+seeds: 10
+method: clue-ai
+variants:
+  - {label: HMM, method: ipca-hmm}
+  - {label: Violet-LSTM, method: violet-lstm}
+  - {label: CLUE-AI w/ RNN, params: {recurrent: rnn}}
+  - {label: CLUE-AI w/ LSTM, params: {recurrent: lstm}}
+outputs:
+  - {kind: table, name: comparative, metrics: [precision, recall, f1], paper: comparative}

@@ -1,0 +1,10 @@
+# One trained CLUE-AI model (VGG16) explains the first FCA episode of its test split.
+name: gradcam
+title: Class activation map of an FCA case
+dataset: default
+seeds: 1
+method: clue-ai
+variants:
+  - {label: CLUE-AI, params: {}}
+outputs:
+  - {kind: gradcam, name: gradcam_fca, target_class: FCA, paper: gradcam}

@@ -1,0 +1,176 @@
+"""MLflow bookkeeping for benchmark runs: one experiment per spec, a parent run per variant, a child per seed.
+
+The tracking URI is always set explicitly: by default a local SQLite store (MLflow's current
+default backend) in the working directory, or a server given with ``--tracking-uri``. Experiments
+and parent runs are created by the driver, and their ids handed to workers, because parallel
+workers racing to create the same experiment is a known MLflow failure. Child runs carry the
+run's ``config_hash`` as a tag: a finished child with the same hash means the run is already
+recorded; unfinished ones (a killed run) are deleted before the run is redone, so nothing is
+duplicated.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from mlflow.entities import Metric, Param, RunStatus, RunTag
+from mlflow.tracking import MlflowClient
+from mlflow.utils.mlflow_tags import MLFLOW_PARENT_RUN_ID, MLFLOW_RUN_NAME
+
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # the runner shows its own progress
+
+DEFAULT_DB = "mlflow.db"
+DEFAULT_ARTIFACTS = "mlartifacts"
+MAX_BATCH = 900  # MLflow accepts at most 1000 entities per log_batch call
+
+
+def resolve_tracking_uri(uri: str | None, workdir: Path | str = ".") -> str:
+    """``uri`` if given, else an absolute ``sqlite:///`` URI of ``mlflow.db`` in ``workdir``."""
+    if uri:
+        return uri
+    return f"sqlite:///{(Path(workdir) / DEFAULT_DB).resolve()}"
+
+
+def flatten(values: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Nested mapping → ``{"a.b": "value"}`` strings, as MLflow params want them."""
+    flat: dict[str, str] = {}
+    for key, value in values.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            flat.update(flatten(value, f"{name}."))
+        elif isinstance(value, (list, tuple, dict, bool)) or value is None:
+            flat[name] = json.dumps(value)
+        else:
+            flat[name] = str(value)
+    return flat
+
+
+class Tracker:
+    """A thin, explicit wrapper around :class:`MlflowClient` for the runner and the renderer."""
+
+    def __init__(self, tracking_uri: str, artifact_root: str | None = None):
+        self.tracking_uri = tracking_uri
+        self.artifact_root = artifact_root
+        self.client = MlflowClient(tracking_uri=tracking_uri)
+
+    # ---- driver side -------------------------------------------------------------------------
+
+    def experiment_id(self, name: str, create: bool = True) -> str | None:
+        """The id of the experiment ``name``; created (with the artifact root, if any) when absent."""
+        experiment = self.client.get_experiment_by_name(name)
+        if experiment is not None:
+            if experiment.lifecycle_stage == "deleted":
+                self.client.restore_experiment(experiment.experiment_id)
+            return experiment.experiment_id
+        if not create:
+            return None
+        location = f"{self.artifact_root.rstrip('/')}/{name}" if self.artifact_root else None
+        return self.client.create_experiment(name, artifact_location=location)
+
+    def parent_run_id(self, experiment_id: str, variant_hash: str, name: str, tags: Mapping[str, str]) -> str:
+        """The variant's parent run (found by its hash, or created)."""
+        found = self.client.search_runs(
+            [experiment_id], filter_string=f"tags.variant_hash = '{variant_hash}' and tags.role = 'variant'"
+        )
+        if found:
+            return found[0].info.run_id
+        run = self.client.create_run(
+            experiment_id,
+            run_name=name,
+            tags={**tags, "variant_hash": variant_hash, "role": "variant", MLFLOW_RUN_NAME: name},
+        )
+        self.client.set_terminated(run.info.run_id, RunStatus.to_string(RunStatus.FINISHED))
+        return run.info.run_id
+
+    def finished_hashes(self, experiment_id: str) -> set[str]:
+        """Config hashes of the experiment's finished seed runs."""
+        runs = self._children(experiment_id, "attributes.status = 'FINISHED'")
+        return {r.data.tags["config_hash"] for r in runs}
+
+    def delete_unfinished(self, experiment_id: str) -> int:
+        """Delete seed runs that never finished (killed or failed) so a rerun leaves no duplicate."""
+        runs = self._children(experiment_id, "attributes.status != 'FINISHED'")
+        for run in runs:
+            self.client.delete_run(run.info.run_id)
+        return len(runs)
+
+    def _children(self, experiment_id: str, condition: str) -> list:
+        runs, token = [], None
+        while True:
+            page = self.client.search_runs(
+                [experiment_id],
+                filter_string=f"tags.role = 'seed' and {condition}",
+                max_results=1000,
+                page_token=token,
+            )
+            runs += list(page)
+            token = page.token
+            if not token:
+                return runs
+
+    # ---- worker side -------------------------------------------------------------------------
+
+    @contextmanager
+    def child_run(self, experiment_id: str, parent_id: str, name: str, tags: Mapping[str, str]) -> Iterator[str]:
+        """A seed run under ``parent_id``: FINISHED when the block completes, FAILED (kept for the
+        error message, deleted on resume) when it raises."""
+        run = self.client.create_run(
+            experiment_id,
+            run_name=name,
+            tags={**tags, "role": "seed", MLFLOW_PARENT_RUN_ID: parent_id, MLFLOW_RUN_NAME: name},
+        )
+        run_id = run.info.run_id
+        try:
+            yield run_id
+        except BaseException as error:
+            self.client.set_tag(run_id, "error", f"{type(error).__name__}: {error}"[:4000])
+            self.client.set_terminated(run_id, RunStatus.to_string(RunStatus.FAILED))
+            raise
+        self.client.set_terminated(run_id, RunStatus.to_string(RunStatus.FINISHED))
+
+    def log(
+        self,
+        run_id: str,
+        params: Mapping[str, str] | None = None,
+        metrics: Mapping[str, float] | None = None,
+        tags: Mapping[str, str] | None = None,
+    ) -> None:
+        entities: list[Any] = [Param(k, v) for k, v in (params or {}).items()]
+        entities += [Metric(k, float(v), 0, 0) for k, v in (metrics or {}).items()]
+        entities += [RunTag(k, str(v)) for k, v in (tags or {}).items()]
+        for start in range(0, len(entities), MAX_BATCH):
+            chunk = entities[start : start + MAX_BATCH]
+            self.client.log_batch(
+                run_id,
+                params=[e for e in chunk if isinstance(e, Param)],
+                metrics=[e for e in chunk if isinstance(e, Metric)],
+                tags=[e for e in chunk if isinstance(e, RunTag)],
+            )
+
+    def log_files(self, run_id: str, files: Mapping[str, bytes]) -> None:
+        """Upload in-memory artifacts (name → bytes) to the run."""
+        with tempfile.TemporaryDirectory() as folder:
+            for name, content in files.items():
+                path = Path(folder) / name
+                path.write_bytes(content)
+                self.client.log_artifact(run_id, str(path))
+
+    # ---- renderer side -----------------------------------------------------------------------
+
+    def finished_runs(self, experiment_name: str) -> list:
+        """Every finished seed run of the experiment (empty if it does not exist)."""
+        experiment_id = self.experiment_id(experiment_name, create=False)
+        if experiment_id is None:
+            return []
+        return self._children(experiment_id, "attributes.status = 'FINISHED'")
+
+    def read_artifact(self, run_id: str, name: str) -> bytes:
+        with tempfile.TemporaryDirectory() as folder:
+            local = self.client.download_artifacts(run_id, name, folder)
+            return Path(local).read_bytes()
