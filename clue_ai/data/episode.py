@@ -45,7 +45,7 @@ class Episode:
     task: str
     frames: FrameSource | None = None  # RGB uint8 [T, H, W, 3]
     frame_times: np.ndarray | None = None  # float64 [T]
-    depth: FrameSource | None = None  # metres, float32 [T, H, W], shares frame_times
+    depth: FrameSource | None = None  # uint16 millimetres [T, H, W] (0 = no reading), shares frame_times
     audio: np.ndarray | None = None  # mono float32 [S]
     sample_rate: int | None = None
     proprio: np.ndarray | None = None  # float32 [N, 2]: openness, force
