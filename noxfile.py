@@ -1,4 +1,4 @@
-"""Developer and CI entry points: ``nox -s tests`` (the CI test command) and ``nox -s lint``."""
+"""Entry points: ``demo`` (the main job), ``tests`` (what CI runs), ``lint``, ``reproduce``, ``perf``."""
 
 from __future__ import annotations
 
@@ -21,3 +21,27 @@ def lint(session: nox.Session) -> None:
     session.install("ruff==0.17.7")  # pinned: formatting rules change between releases
     session.run("ruff", "check", ".")
     session.run("ruff", "format", "--check", ".")
+
+
+@nox.session
+def demo(session: nox.Session) -> None:
+    """The main job: simulate the default dataset if absent, reproduce every table and figure (quick profile)."""
+    session.install("-e", ".")
+    session.run("clue-ai", "reproduce", "--profile", "quick", *session.posargs)
+
+
+@nox.session
+def reproduce(session: nox.Session) -> None:
+    """The full reproduction (``nox -s reproduce -- --profile paper``; meant for a GPU machine)."""
+    session.install("-e", ".")
+    session.run("clue-ai", "reproduce", *(session.posargs or ["--profile", "paper"]))
+
+
+@nox.session
+def perf(session: nox.Session) -> None:
+    """CLUE-AI performance (backbone throughput vs sgemm, training epoch, identify, cache counters) → reports/perf/.
+
+    Sizes are options: ``nox -s perf -- --frames 64 --train-episodes 200`` (see ``python -m benchmark.perf -h``).
+    """
+    session.install("-e", ".")
+    session.run("python", "-m", "benchmark.perf", *session.posargs)

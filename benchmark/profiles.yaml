@@ -5,7 +5,7 @@ paper:
   description: The paper's setting — 10 seeds, 40 epochs, the 249-episode dataset. Meant for a GPU.
   seeds: 10
   datasets:
-    default: {path: sim-paper, simulate: {counts: paper, seed: 0}}
+    default: {path: sim-paper, simulate: {seed: 0}}  # the paper's 249 episodes
 quick:
   description: A reduced setting for a laptop CPU — fewer seeds, epochs and episodes.
   seeds: 2

@@ -98,7 +98,7 @@ def resolve_dataset(spec: Spec, profile: Profile, options: BenchOptions, progres
     from clue_ai.sim import generate_dataset
 
     log.info("simulating %s into %s", spec.dataset, path)
-    generate_dataset(path, **source.simulate, progress=progress)
+    generate_dataset(path, **{"workers": options.workers, **source.simulate}, progress=progress)
     return path
 
 

@@ -79,12 +79,18 @@ class Spec(_Strict):
             raise ValueError(f"noise levels must be in [0, 1] and non-empty, got {levels}")
         return levels
 
-    @model_validator(mode="after")
-    def _consistent(self) -> Spec:
-        labels = [v.label for v in self.variants]
+    @field_validator("variants")
+    @classmethod
+    def _unique_labels(cls, variants: list[Variant]) -> list[Variant]:
+        labels = [v.label for v in variants]
         duplicates = sorted({label for label in labels if labels.count(label) > 1})
         if duplicates:
             raise ValueError(f"duplicate variant labels {duplicates}")
+        return variants
+
+    @model_validator(mode="after")
+    def _outputs_name_variants(self) -> Spec:
+        labels = [v.label for v in self.variants]
         for output in self.outputs:
             missing = [v for v in output.variants or [] if v not in labels]
             if missing:

@@ -1,0 +1,5 @@
+"""``python -m clue_ai`` runs the command line."""
+
+from clue_ai.cli import main
+
+main()

@@ -1,0 +1,175 @@
+"""The benchmark runner end to end at tiny size, through a real MLflow server on loopback."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from click.testing import CliRunner
+from mlflow.tracking import MlflowClient
+
+from clue_ai.cli import main
+from clue_ai.cli.bench import ALL_SPECS
+from tests.conftest import make_episode, write_dataset
+
+CLASSES = ["SAFE", "LOC", "OTA"]
+
+
+@pytest.fixture(scope="module")
+def tiny_setup(tmp_path_factory) -> dict[str, Path]:
+    """A 12-episode dataset, a profile naming it, and a two-variant IPCA-HMM spec with test noise."""
+    root = tmp_path_factory.mktemp("bench")
+    episodes = [
+        make_episode(f"{label.lower()}-{k}", label, seed=100 * i + k, n_frames=5, size=(40, 40))
+        for i, label in enumerate(CLASSES)
+        for k in range(4)
+    ]
+    for episode in episodes:  # one visual cue per class so the method has something to learn
+        episode.frames[:, :, :, CLASSES.index(episode.label)] = 250
+    write_dataset(root / "data" / "tiny", episodes, classes=CLASSES)
+    profile = {"seeds": 2, "datasets": {"tiny": {"path": "tiny"}}}
+    (root / "profile.yaml").write_text(yaml.safe_dump(profile))
+    spec = {
+        "name": "tiny_hmm",
+        "title": "Tiny IPCA-HMM comparison",
+        "dataset": "tiny",
+        "seeds": 3,
+        "test_size": 0.34,
+        "method": "ipca-hmm",
+        "params": {"audio_weight": 0.0, "n_iter": 5},
+        "preprocess": {"sample_hz": 1.0},
+        "test_noise": [0.0, 0.5],
+        "variants": [
+            {"label": "two components", "params": {"n_components": 2}},
+            {"label": "four components", "params": {"n_components": 4}},
+        ],
+        "outputs": [
+            {"kind": "table", "name": "tiny_table", "metrics": ["precision", "recall", "f1"]},
+            {"kind": "confusion", "name": "tiny_confusion"},
+            {"kind": "noise_bars", "name": "tiny_noise", "variants": ["four components"]},
+            {"kind": "metric_bars", "name": "tiny_bars"},
+        ],
+    }
+    (root / "tiny_hmm.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
+    return {"root": root, "spec": root / "tiny_hmm.yaml", "profile": root / "profile.yaml", "data": root / "data"}
+
+
+def _args(setup, uri: str, *extra: str) -> list[str]:
+    return [
+        "--profile", str(setup["profile"]), "--tracking-uri", uri,
+        "--data-dir", str(setup["data"]), "--cache-dir", str(setup["root"] / "cache"), *extra,
+    ]  # fmt: skip
+
+
+def _seed_runs(uri: str, experiment: str, status: str | None = None) -> list:
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return []
+    condition = "tags.role = 'seed'" + (f" and attributes.status = '{status}'" if status else "")
+    return list(client.search_runs([exp.experiment_id], filter_string=condition, max_results=1000))
+
+
+def test_validate_lists_every_problem(tmp_path):
+    bad = {
+        "name": "Bad Name",
+        "title": "t",
+        "method": "no-such-method",
+        "test_noise": [1.5],
+        "variants": [{"label": "a"}, {"label": "a"}],
+    }
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump(bad))
+    result = CliRunner().invoke(main, ["bench", "validate", str(tmp_path / "bad.yaml")])
+    assert result.exit_code == 1
+    assert "name: String should match pattern" in result.output
+    assert "test_noise" in result.output and "duplicate variant labels ['a']" in result.output
+    params = {"name": "p", "title": "t", "method": "ipca-hmm", "variants": [{"label": "x", "params": {"colour": 1}}]}
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    result = CliRunner().invoke(main, ["bench", "validate", str(tmp_path / "params.yaml")])
+    assert result.exit_code == 1 and "variant 'x': ipca-hmm: unknown parameter(s) ['colour']" in result.output
+    (tmp_path / "method.yaml").write_text(yaml.safe_dump({**params, "method": "nope", "variants": [{"label": "x"}]}))
+    result = CliRunner().invoke(main, ["bench", "validate", str(tmp_path / "method.yaml")])
+    assert "unknown method 'nope'; registered methods:" in result.output
+
+
+def test_suite_specs_are_valid():
+    result = CliRunner().invoke(main, ["bench", "validate", *ALL_SPECS])
+    assert result.exit_code == 0, result.output
+
+
+def test_tiny_reproduction_through_mlflow_server(tiny_setup, mlflow_server, tmp_path):
+    runner = CliRunner()
+    first = runner.invoke(main, ["--quiet", "bench", "run", str(tiny_setup["spec"]), *_args(tiny_setup, mlflow_server)])
+    assert first.exit_code == 0, first.output
+    assert "4 runs planned, 0 already recorded, 4 executed, 0 failed" in first.output
+
+    runs = _seed_runs(mlflow_server, "tiny_hmm", "FINISHED")
+    assert len(runs) == 4 and len({r.data.tags["config_hash"] for r in runs}) == 4
+    client = MlflowClient(mlflow_server)
+    parents = {r.data.tags["mlflow.parentRunId"] for r in runs}
+    assert len(parents) == 2
+    for run in runs:
+        assert {"precision", "recall", "f1", "accuracy", "noise_0.50/f1", "test_seconds", "f1_SAFE"} <= set(
+            run.data.metrics
+        )
+        assert run.data.params["params.n_components"] in {"2", "4"}
+        assert run.data.tags["dataset_fingerprint"].startswith("sha256:")
+        assert {"git_commit", "clue_ai_version", "profile", "device", "weights_provenance"} <= set(run.data.tags)
+        artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+        assert {"confusion.json", "confusion.png", "predictions.csv"} <= artifacts
+
+    again = runner.invoke(main, ["--quiet", "bench", "run", str(tiny_setup["spec"]), *_args(tiny_setup, mlflow_server)])
+    assert "4 runs planned, 4 already recorded, 0 executed" in again.output
+    assert len(_seed_runs(mlflow_server, "tiny_hmm")) == 4
+
+    outputs = []
+    for name in ("one", "two"):
+        out = tmp_path / name
+        rendered = runner.invoke(
+            main, ["bench", "render", str(tiny_setup["spec"]), "--out", str(out), *_args(tiny_setup, mlflow_server)]
+        )
+        assert rendered.exit_code == 0, rendered.output
+        outputs.append(out)
+    for table in ("tiny_table.md", "tiny_table.csv", "tiny_table.tex", "tiny_noise.md"):
+        assert (outputs[0] / "tables" / table).read_text() == (outputs[1] / "tables" / table).read_text()
+    for figure in ("tiny_confusion.png", "tiny_noise.png", "tiny_bars.png"):
+        assert (outputs[0] / "figures" / figure).stat().st_size > 1000
+    table = (outputs[0] / "tables" / "tiny_table.md").read_text()
+    assert "two components" in table and "2/2" in table
+    index = (outputs[0] / "README.md").read_text()
+    assert "Tiny IPCA-HMM comparison" in index and "simulated" in index
+
+
+def test_killed_run_resumes_without_duplicates(tiny_setup, mlflow_server, tmp_path):
+    """Kill a reproduction after its first finished run; the rerun completes it with the same results."""
+    spec = yaml.safe_load(tiny_setup["spec"].read_text())
+    spec["name"] = "tiny_resume"
+    spec_path = tmp_path / "tiny_resume.yaml"
+    spec_path.write_text(yaml.safe_dump(spec))
+    command = [sys.executable, "-m", "clue_ai", "--quiet", "bench", "run", str(spec_path)]
+    command += _args(tiny_setup, mlflow_server)
+    process = subprocess.Popen(command, env={**os.environ, "PYTHONPATH": os.getcwd()})
+    deadline = time.monotonic() + 240
+    while not _seed_runs(mlflow_server, "tiny_resume", "FINISHED"):
+        assert process.poll() is None, "the run ended before it could be interrupted"
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    finished_before = len(_seed_runs(mlflow_server, "tiny_resume", "FINISHED"))
+    assert finished_before < 4, "the run finished before it was killed; the test did not interrupt it"
+
+    resumed = CliRunner().invoke(main, ["--quiet", "bench", "run", str(spec_path), *_args(tiny_setup, mlflow_server)])
+    assert resumed.exit_code == 0, resumed.output
+    assert f"{finished_before} already recorded, {4 - finished_before} executed" in resumed.output
+    runs = _seed_runs(mlflow_server, "tiny_resume")
+    assert len(runs) == 4 and all(r.info.status == "FINISHED" for r in runs)
+
+    reference = {r.data.tags["config_hash"]: r.data.metrics["f1"] for r in _seed_runs(mlflow_server, "tiny_hmm")}
+    assert {r.data.tags["config_hash"]: r.data.metrics["f1"] for r in runs} == reference
