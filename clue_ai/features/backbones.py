@@ -1,0 +1,227 @@
+"""Frozen torchvision backbones for the visual stage: which network, which weights, which output.
+
+Choices the paper leaves open, and what this module does:
+
+* **Trunk.** The classifier is dropped. VGG16 and AlexNet keep ``features`` (their last pooling
+  included): 512×7×7 = 25 088 and 256×6×6 = 9 216 values per 224×224 frame. ResNets keep
+  everything up to ``layer4``; ``pooling: avg`` adds their final global average pooling (512 or
+  2048 values, what the paper used: "only the dense layers of these models are excluded"),
+  ``pooling: none`` flattens the last map (512×7×7, 2048×7×7). ``pooling: auto`` is the paper's
+  choice: ``avg`` for ResNets, ``none`` for VGG16/AlexNet. ``avg`` on VGG16/AlexNet is global
+  average pooling of the last map (an extension, not in the paper).
+* **Weights.** ``imagenet`` loads torchvision's ``IMAGENET1K_V1`` checkpoint (the paper-era
+  weights for all four networks) from the torch hub cache (``$TORCH_HOME/hub/checkpoints``) and
+  never downloads; ``weights_path`` loads a local state dict of the full torchvision model;
+  ``random`` initialises with ``torch.manual_seed(init_seed)`` so features (and their cache key)
+  are reproducible; ``auto`` takes the cached ImageNet file when present and otherwise falls back
+  to ``random`` with a loud warning.
+* **Provenance.** Every resolution yields a JSON-able dict stored with features, models and
+  results; its identity part (backbone, pooling, file SHA-256 or random seed + torchvision
+  version, whose initialisers define the random weights) is what the feature store keys on.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+from urllib.parse import urlparse
+
+import torch
+import torchvision
+from pydantic import BaseModel, ConfigDict, Field
+from rich.console import Console
+from torch import nn
+
+from clue_ai.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+BackboneName = Literal["vgg16", "alexnet", "resnet18", "resnet101"]
+BACKBONES: tuple[str, ...] = ("vgg16", "alexnet", "resnet18", "resnet101")
+FEATURE_MAPS: dict[str, tuple[int, int, int]] = {
+    "vgg16": (512, 7, 7),
+    "alexnet": (256, 6, 6),
+    "resnet18": (512, 7, 7),
+    "resnet101": (2048, 7, 7),
+}
+"""Last feature map (channels, height, width) of each trunk for a 224×224 input."""
+
+IMAGENET_WEIGHTS = "IMAGENET1K_V1"
+_WEIGHTS_ENUMS = {
+    "vgg16": "VGG16_Weights",
+    "alexnet": "AlexNet_Weights",
+    "resnet18": "ResNet18_Weights",
+    "resnet101": "ResNet101_Weights",
+}
+GFLOP_PER_FRAME: dict[str, float] = {
+    name: 2.0 * getattr(torchvision.models, enum)[IMAGENET_WEIGHTS].meta["_ops"]
+    for name, enum in _WEIGHTS_ENUMS.items()
+}
+"""GFLOP (2 FLOPs per multiply-add) of the full network per 224×224 frame, from torchvision's
+published GFLOPS (which count multiply-adds); the classifier the trunk drops is < 1 % of it."""
+
+
+class BackboneSpec(BaseModel):
+    """Which frozen backbone produces the visual features, and with which weights."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: BackboneName = "vgg16"
+    pooling: Literal["auto", "none", "avg"] = "auto"
+    pretrained: Literal["auto", "imagenet", "random"] = "auto"
+    weights_path: str | None = None
+    init_seed: int = Field(0, description="seed of the random initialisation (pretrained: random)")
+
+    @property
+    def resolved_pooling(self) -> Literal["none", "avg"]:
+        """``auto`` made concrete: the paper kept the ResNets' average pooling, VGG/AlexNet have none."""
+        if self.pooling != "auto":
+            return self.pooling
+        return "avg" if self.name.startswith("resnet") else "none"
+
+    def feature_dim(self) -> int:
+        """Width of one frame's feature vector for a 224×224 input."""
+        channels, height, width = FEATURE_MAPS[self.name]
+        return channels if self.resolved_pooling == "avg" else channels * height * width
+
+
+@dataclass(frozen=True)
+class ResolvedWeights:
+    """Where a backbone's weights come from: a state-dict file, or seeded random initialisation."""
+
+    spec: BackboneSpec
+    provenance: dict[str, Any]
+    path: Path | None = None
+
+    @property
+    def identity(self) -> dict[str, Any]:
+        return weights_identity(self.provenance)
+
+
+def weights_identity(provenance: dict[str, Any]) -> dict[str, Any]:
+    """What makes two extractions interchangeable: a provenance without file paths and notes."""
+    keys = ("backbone", "pooling", "weights", "sha256", "init_seed", "torchvision")
+    return {k: provenance[k] for k in keys if k in provenance}
+
+
+def hub_checkpoint(name: str) -> Path:
+    """Where torchvision's weights API reads (and would download) the ImageNet checkpoint of ``name``."""
+    weights = getattr(torchvision.models, _WEIGHTS_ENUMS[name])[IMAGENET_WEIGHTS]
+    return Path(torch.hub.get_dir()) / "checkpoints" / os.path.basename(urlparse(weights.url).path)
+
+
+@functools.lru_cache(maxsize=16)
+def _sha256(path: str, size: int, mtime_ns: int) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        while block := handle.read(1 << 22):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file, memoised per (path, size, mtime) because checkpoints are large."""
+    stat = path.stat()
+    return _sha256(str(path), stat.st_size, stat.st_mtime_ns)
+
+
+def warn_random_fallback(name: str, looked_for: Path) -> None:
+    """The loud warning of ``pretrained: auto`` without ImageNet weights: log and stderr line."""
+    message = (
+        f"ImageNet weights for {name} not found at {looked_for}; using RANDOM backbone weights "
+        "(features will not be meaningful for the paper's experiments). Put the checkpoint there "
+        "(TORCH_HOME) or set pretrained: random to silence this."
+    )
+    log.warning(message)
+    Console(stderr=True).print(f"[bold red]WARNING:[/bold red] {message}", markup=True, highlight=False)
+
+
+def resolve_weights(spec: BackboneSpec) -> ResolvedWeights:
+    """Decide where ``spec``'s weights come from, with a clear error when they cannot be had."""
+    base = {"backbone": spec.name, "pooling": spec.resolved_pooling}
+    if spec.weights_path is not None:
+        if spec.pretrained == "random":
+            raise ConfigError("weights_path is set but pretrained is 'random': choose one")
+        path = Path(spec.weights_path).expanduser()
+        if not path.is_file():
+            raise ConfigError(f"weights_path {path} does not exist (a state dict of torchvision's {spec.name})")
+        provenance = {**base, "weights": "file", "source": "weights_path", "path": str(path)}
+        return ResolvedWeights(spec, {**provenance, "sha256": file_sha256(path)}, path)
+    if spec.pretrained in ("imagenet", "auto"):
+        path = hub_checkpoint(spec.name)
+        if path.is_file():
+            sha = file_sha256(path)
+            provenance = {
+                **base,
+                "weights": IMAGENET_WEIGHTS,
+                "source": "torch hub cache",
+                "path": str(path),
+                "sha256": sha,
+                # torchvision names checkpoints after the first hex digits of their SHA-256
+                "matches_torchvision_hash": path.stem.rsplit("-", 1)[-1] == sha[: len(path.stem.rsplit("-", 1)[-1])],
+            }
+            return ResolvedWeights(spec, provenance, path)
+        if spec.pretrained == "imagenet":
+            raise ConfigError(
+                f"pretrained: imagenet, but the {IMAGENET_WEIGHTS} weights of {spec.name} are not in the torch hub "
+                f"cache: looked for {path} (TORCH_HOME={os.environ.get('TORCH_HOME', 'unset')}); nothing is "
+                "downloaded. Copy the checkpoint there, pass weights_path, or use pretrained: random"
+            )
+        warn_random_fallback(spec.name, path)
+    provenance = {
+        **base,
+        "weights": "random",
+        "init_seed": spec.init_seed,
+        "torchvision": torchvision.__version__.split("+")[0],
+    }
+    return ResolvedWeights(spec, provenance)
+
+
+class Trunk(nn.Module):
+    """A backbone without its classifier: image batch ``[B, 3, H, W]`` → features ``[B, D]``."""
+
+    def __init__(self, layers: list[nn.Module], gradcam_layer: str):
+        super().__init__()
+        self.layers = nn.Sequential(*layers)
+        self.gradcam_layer_name = f"layers.{gradcam_layer}"
+
+    @property
+    def gradcam_layer(self) -> nn.Module:
+        """The layer Grad-CAM reads: the last convolution (VGG/AlexNet) or last block (ResNets)."""
+        return self.get_submodule(self.gradcam_layer_name)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.layers(images)
+
+
+def _trunk(model: nn.Module, name: str, pooling: str) -> Trunk:
+    pool = [nn.AdaptiveAvgPool2d(1)] if pooling == "avg" else []
+    if name.startswith("resnet"):
+        body = [model.conv1, model.bn1, model.relu, model.maxpool, model.layer1, model.layer2, model.layer3]
+        # Grad-CAM target: the output of the last residual block (the usual choice for ResNets)
+        return Trunk([*body, model.layer4, *pool, nn.Flatten(1)], f"7.{len(model.layer4) - 1}")
+    last_conv = [i for i, m in enumerate(model.features) if isinstance(m, nn.Conv2d)][-1]
+    return Trunk([model.features, *pool, nn.Flatten(1)], f"0.{last_conv}")
+
+
+def build_trunk(resolved: ResolvedWeights) -> Trunk:
+    """The frozen trunk in eval mode (CPU; callers move it), loaded per ``resolved``."""
+    spec = resolved.spec
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(spec.init_seed)
+        model = getattr(torchvision.models, spec.name)(weights=None)
+    if resolved.path is not None:
+        try:
+            state = torch.load(resolved.path, map_location="cpu", weights_only=True)
+            model.load_state_dict(state)
+        except Exception as error:  # a wrong or corrupt file must name itself, not end in a torch traceback
+            raise ConfigError(f"cannot load {spec.name} weights from {resolved.path}: {error}") from error
+    trunk = _trunk(model, spec.name, spec.resolved_pooling)
+    trunk.eval()
+    trunk.requires_grad_(False)
+    return trunk

@@ -1,0 +1,343 @@
+"""The on-disk feature store: each backbone output is computed once and shared by every run.
+
+Layout::
+
+    ROOT/visual/<context hash>/key.json            the key, readable (dataset, backbone, weights, crop, noise)
+    ROOT/visual/<context hash>/<episode>/<i>.npy   float32 [D]: frame i of the episode through the backbone
+    ROOT/mfcc/<context hash>/<episode>.npy         float32 [n_mfcc, F]
+
+A visual entry is keyed by (dataset fingerprint, episode id, frame index, backbone, pooling,
+weights identity, crop box, image size, noise level, noise seed): frame sampling (rate, cap) is
+not part of the key, so changing ``max_frames`` reuses every frame already extracted. Without a
+dataset fingerprint (episodes built in memory) a frame is keyed by the SHA-256 of its raw pixels
+instead, which is just as safe. MFCCs (librosa, ~10 ms per episode but an import of seconds) are
+cached the same way when a fingerprint is known; gripper signals are cheaper to compute than to
+read and are not cached.
+
+Entries are written to a temporary file in the same folder and ``os.replace``-d into place, so a
+reader never sees half an entry; an unreadable entry counts as missing and is recomputed. Two
+processes extracting at once take an ``fcntl`` lock per batch and re-check what is missing under
+it, so they never compute the same frame twice and never corrupt each other's files.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import os
+import re
+import time
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager
+from dataclasses import asdict, dataclass
+from importlib.metadata import version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from clue_ai.data.episode import Episode
+from clue_ai.features.backbones import BackboneSpec, ResolvedWeights, Trunk, build_trunk, resolve_weights
+from clue_ai.preprocess import (
+    PreprocessConfig,
+    crop_and_resize,
+    imagenet_normalize,
+    mfcc_features,
+    noise_rng,
+    pixel_dropout,
+    sample_frame_indices,
+)
+
+STORE_VERSION = 1
+Progress = Callable[[str, int | None], AbstractContextManager[Callable[..., None]]]
+_SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,120}")
+
+
+@dataclass
+class StoreStats:
+    """Counters since the store was created (or :meth:`FeatureStore.reset_stats`)."""
+
+    forward_passes: int = 0  # backbone calls (one per batch)
+    frames_extracted: int = 0  # frames run through the backbone and written
+    cache_hits: int = 0  # frame entries read from disk
+    mfcc_computed: int = 0
+    mfcc_hits: int = 0
+    extract_seconds: float = 0.0  # wall time inside backbone passes (so callers can separate training time)
+    extract_seconds: float = 0.0  # wall time spent on missing frames: decode, crop, backbone, write
+
+
+def default_device() -> str:
+    """``cuda`` when a GPU is present, CPU otherwise."""
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def sampled_indices(episode: Episode, preprocess: PreprocessConfig) -> np.ndarray:
+    """The frame indices the visual stage sees for ``episode`` (cheap: timestamps only)."""
+    episode.require(["frames"])
+    return sample_frame_indices(
+        episode.frame_times,
+        episode.end_time,
+        preprocess.sample_hz,
+        preprocess.max_frames,
+        preprocess.include_end_frame,
+    )
+
+
+def frame_image(
+    episode: Episode, index: int, preprocess: PreprocessConfig, noise_p: float = 0.0, noise_seed: int = 0
+) -> np.ndarray:
+    """One frame as the backbone sees it (uint8 ``[S, S, 3]``), the same image as ``visual_frames`` gives."""
+    image = crop_and_resize(episode.frames[int(index)], preprocess.crop_box, preprocess.image_size)
+    if noise_p > 0:
+        image = pixel_dropout(image, noise_p, noise_rng(noise_seed, episode.id, int(index)))
+    return image
+
+
+def _digest(data: Any) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:32]
+
+
+def _episode_dir(episode_id: str) -> str:
+    if _SAFE_NAME.fullmatch(episode_id):
+        return episode_id
+    return "id-" + hashlib.sha256(episode_id.encode()).hexdigest()[:24]
+
+
+def _atomic_save(path: Path, array: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    with tmp.open("wb") as handle:
+        np.save(handle, array, allow_pickle=False)
+    os.replace(tmp, path)
+
+
+def _load(path: Path) -> np.ndarray | None:
+    """The stored array, or None when absent or unreadable (then it is recomputed)."""
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError):
+        return None
+
+
+@contextlib.contextmanager
+def _locked(folder: Path) -> Iterator[None]:
+    folder.mkdir(parents=True, exist_ok=True)
+    with (folder / ".lock").open("a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@dataclass(frozen=True)
+class _Slot:
+    """One requested frame: which episode and sequence position it fills, and its entry file."""
+
+    episode: int
+    position: int
+    frame: int
+    path: Path
+
+
+class FeatureStore:
+    """Cached frozen-backbone features (and MFCCs) under ``root``; see the module docstring.
+
+    ``device`` defaults to CUDA when available; ``batch_size`` frames go through the backbone at
+    once (channels-last, ``torch.inference_mode``). Trunks are built once per process and spec.
+    """
+
+    def __init__(self, root: str | Path, device: str | None = None, batch_size: int = 32):
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.root = Path(root)
+        self.device = device or default_device()
+        self.batch_size = batch_size
+        self.stats = StoreStats()
+        self._resolved: dict[BackboneSpec, ResolvedWeights] = {}
+        self._trunks: dict[BackboneSpec, Trunk] = {}
+
+    def reset_stats(self) -> None:
+        self.stats = StoreStats()
+
+    def resolve(self, spec: BackboneSpec) -> ResolvedWeights:
+        """Where ``spec``'s weights come from (resolved once per store, so ``auto`` warns once)."""
+        if spec not in self._resolved:
+            self._resolved[spec] = resolve_weights(spec)
+        return self._resolved[spec]
+
+    def trunk(self, spec: BackboneSpec) -> Trunk:
+        """The frozen trunk for ``spec`` on this store's device, channels-last (built on first use)."""
+        if spec not in self._trunks:
+            trunk = build_trunk(self.resolve(spec)).to(self.device, memory_format=torch.channels_last)
+            self._trunks[spec] = trunk
+        return self._trunks[spec]
+
+    def visual_key(
+        self,
+        dataset_fingerprint: str,
+        spec: BackboneSpec,
+        preprocess: PreprocessConfig,
+        noise_p: float = 0.0,
+        noise_seed: int = 0,
+    ) -> dict[str, Any]:
+        """Everything but (episode, frame) that decides a visual entry's content."""
+        return {
+            "kind": "visual",
+            "version": STORE_VERSION,
+            "dataset": dataset_fingerprint or "content-addressed",
+            "weights": self.resolve(spec).identity,
+            "crop_box": list(preprocess.crop_box) if preprocess.crop_box else None,
+            "image_size": preprocess.image_size,
+            "noise_p": float(noise_p),
+            "noise_seed": int(noise_seed) if noise_p > 0 else 0,  # clean features are shared by all noise seeds
+        }
+
+    def _context_dir(self, kind: str, key: dict[str, Any]) -> Path:
+        folder = self.root / kind / _digest(key)
+        if not (folder / "key.json").is_file():
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f".key.json.{uuid.uuid4().hex}.tmp"
+            tmp.write_text(json.dumps(key, indent=2, sort_keys=True))
+            os.replace(tmp, folder / "key.json")
+        return folder
+
+    def visual(
+        self,
+        dataset_fingerprint: str,
+        episodes: Sequence[Episode],
+        spec: BackboneSpec,
+        preprocess: PreprocessConfig,
+        noise_p: float = 0.0,
+        noise_seed: int = 0,
+        progress: Progress | None = None,
+    ) -> list[np.ndarray]:
+        """Backbone features ``[T_i, D]`` of each episode's sampled frames (see :func:`sampled_indices`).
+
+        Frames already in the store are read; the rest are extracted in batches of ``batch_size``
+        and written. ``dataset_fingerprint`` may be empty: frames are then keyed by their pixels.
+        """
+        key = self.visual_key(dataset_fingerprint, spec, preprocess, noise_p, noise_seed)
+        folder = self._context_dir("visual", key)
+        rows: list[list[np.ndarray | None]] = []
+        missing: list[_Slot] = []
+        for e, episode in enumerate(episodes):
+            indices = sampled_indices(episode, preprocess)
+            row: list[np.ndarray | None] = []
+            for position, frame in enumerate(indices):
+                path = self._frame_path(folder, dataset_fingerprint, episode, int(frame), noise_p > 0)
+                cached = _load(path)
+                row.append(cached)
+                if cached is None:
+                    missing.append(_Slot(e, position, int(frame), path))
+                else:
+                    self.stats.cache_hits += 1
+            rows.append(row)
+        if missing:
+            started = time.perf_counter()
+            with (progress or _silent)(f"extracting {spec.name} features", len(missing)) as advance:
+                for start in range(0, len(missing), self.batch_size):
+                    chunk = missing[start : start + self.batch_size]
+                    for slot, features in self._extract(folder, chunk, episodes, spec, preprocess, noise_p, noise_seed):
+                        rows[slot.episode][slot.position] = features
+                    advance(len(chunk))
+            self.stats.extract_seconds += time.perf_counter() - started
+        return [np.stack(row).astype(np.float32, copy=False) for row in rows]
+
+    def _frame_path(self, folder: Path, fingerprint: str, episode: Episode, frame: int, noisy: bool) -> Path:
+        if fingerprint:
+            return folder / _episode_dir(episode.id) / f"{frame:06d}.npy"
+        pixels = np.ascontiguousarray(episode.frames[frame])
+        name = hashlib.sha256(pixels.tobytes() + str(pixels.shape).encode()).hexdigest()[:40]
+        if noisy:  # the noise mask depends on (episode id, frame index): part of a noisy entry's name
+            name += f"-{_episode_dir(episode.id)}-{frame}"
+        return folder / "content" / name[:2] / f"{name}.npy"
+
+    def _extract(
+        self,
+        folder: Path,
+        chunk: list[_Slot],
+        episodes: Sequence[Episode],
+        spec: BackboneSpec,
+        preprocess: PreprocessConfig,
+        noise_p: float,
+        noise_seed: int,
+    ) -> Iterator[tuple[_Slot, np.ndarray]]:
+        """Fill ``chunk``: re-read entries another process wrote meanwhile, extract the rest."""
+        with _locked(folder):
+            todo = []
+            for slot in chunk:
+                cached = _load(slot.path)
+                if cached is None:
+                    todo.append(slot)
+                else:
+                    self.stats.cache_hits += 1
+                    yield slot, cached
+            if not todo:
+                return
+            images = np.stack(
+                [frame_image(episodes[s.episode], s.frame, preprocess, noise_p, noise_seed) for s in todo]
+            )
+            features = self.forward(spec, images)
+            for slot, row in zip(todo, features, strict=True):
+                _atomic_save(slot.path, row)
+                yield slot, row
+
+    def forward(self, spec: BackboneSpec, images: np.ndarray) -> np.ndarray:
+        """uint8 images ``[B, S, S, 3]`` → float32 features ``[B, D]`` (one counted backbone pass)."""
+        start = time.perf_counter()
+        trunk = self.trunk(spec)
+        batch = torch.from_numpy(imagenet_normalize(images)).to(self.device)
+        with torch.inference_mode():
+            out = trunk(batch.contiguous(memory_format=torch.channels_last))
+        features = out.float().cpu().numpy()
+        self.stats.forward_passes += 1
+        self.stats.frames_extracted += len(images)
+        self.stats.extract_seconds += time.perf_counter() - start
+        return features
+
+    def mfcc(
+        self, dataset_fingerprint: str, episodes: Sequence[Episode], preprocess: PreprocessConfig
+    ) -> list[np.ndarray]:
+        """MFCC matrices ``[n_mfcc, F]`` (cached when the dataset fingerprint is known)."""
+        if not dataset_fingerprint:
+            self.stats.mfcc_computed += len(episodes)
+            return [mfcc_features(episode, preprocess) for episode in episodes]
+        fields = ("window_s", "audio_rate", "n_mfcc", "n_fft", "hop_length")
+        key = {
+            "kind": "mfcc",
+            "version": STORE_VERSION,
+            "dataset": dataset_fingerprint,
+            "librosa": version("librosa"),
+            **{f: getattr(preprocess, f) for f in fields},
+        }
+        folder = self._context_dir("mfcc", key)
+        out = []
+        for episode in episodes:
+            path = folder / f"{_episode_dir(episode.id)}.npy"
+            cached = _load(path)
+            if cached is None:
+                cached = mfcc_features(episode, preprocess)
+                _atomic_save(path, cached)
+                self.stats.mfcc_computed += 1
+            else:
+                self.stats.mfcc_hits += 1
+            out.append(cached)
+        return out
+
+    def stats_dict(self) -> dict[str, float]:
+        return asdict(self.stats)
+
+
+@contextlib.contextmanager
+def _silent(description: str, total: int | None = None) -> Iterator[Callable[..., None]]:
+    yield lambda n=1: None
+
+
+def default_cache_dir() -> Path:
+    """``$CLUE_AI_CACHE`` or ``./cache/features``."""
+    return Path(os.environ.get("CLUE_AI_CACHE") or Path("cache") / "features")

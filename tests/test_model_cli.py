@@ -1,0 +1,131 @@
+"""``clue-ai train / evaluate / identify`` end to end on a tiny native dataset."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from clue_ai.cli import main
+from tests.conftest import make_episode, write_dataset
+
+CLASSES = ["SAFE", "LOC"]
+SETTINGS = [
+    "--set", "backbone=resnet18",
+    "--set", "pretrained=random",
+    "--set", "batch_size=4",
+    "--set", "preprocess.max_frames=3",
+    "--set", "preprocess.sample_hz=1.0",
+    "--set", "preprocess.window_s=2.0",
+]  # fmt: skip
+
+
+def cli(*args: str, features: str | None = None):
+    """Run ``clue-ai ARGS`` (with ``--features-dir`` when given) and return click's result."""
+    return CliRunner().invoke(main, [*args, *(["--features-dir", features] if features else [])])
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    episodes = [
+        make_episode(f"{c.lower()}-{k}", c, seed=10 * i + k, n_frames=4)
+        for i, c in enumerate(CLASSES)
+        for k in range(5)
+    ]
+    dataset = write_dataset(root / "ds", episodes, classes=CLASSES)
+    config = root / "model.yaml"
+    config.write_text("epochs: 4\nlr: 0.001\npreprocess:\n  include_end_frame: true\n")
+    runner = CliRunner()
+    args = ["train", str(dataset), "--config", str(config), *SETTINGS, "--out", str(root / "model"), "--seed", "1"]
+    first = runner.invoke(main, [*args, "--features-dir", str(root / "fs")])
+    assert first.exit_code == 0, first.output + str(first.exception)
+    return root, dataset, first
+
+
+def test_train_scores_the_test_split_and_saves_the_model(workspace):
+    root, _, result = workspace
+    assert "test (2 episodes): precision" in result.stdout
+    config = json.loads((root / "model" / "config.json").read_text())
+    assert config["params"]["epochs"] == 4 and config["params"]["backbone"] == "resnet18"
+    assert config["preprocess"]["max_frames"] == 3 and config["training"]["seed"] == 1
+    assert len(config["training"]["train_ids"]) == 8 and len(config["training"]["test_ids"]) == 2
+    assert "30 frames extracted in " in result.stderr  # 10 episodes × 3 frames
+
+
+def test_a_second_training_run_extracts_nothing(workspace):
+    root, dataset, _ = workspace
+    args = ["-q", "train", str(dataset), *SETTINGS, "--set", "epochs=1", "--out", str(root / "again"), "--all"]
+    result = CliRunner().invoke(main, [*args, "--features-dir", str(root / "fs")])
+    assert result.exit_code == 0, result.output
+    assert result.stdout == "" and result.stderr == ""  # --quiet, and no test split with --all
+    assert json.loads((root / "again" / "config.json").read_text())["training"]["split"] == "all"
+    probe = cli(
+        "train", str(dataset), *SETTINGS, "--set", "epochs=1", "--out", str(root / "m3"), features=str(root / "fs")
+    )
+    assert "0 frames extracted in 0 backbone passes, 30 read from the cache" in probe.stderr
+
+
+def test_evaluate_json(workspace):
+    root, dataset, _ = workspace
+    result = CliRunner().invoke(
+        main, ["evaluate", str(root / "model"), str(dataset), "--json", "--features-dir", str(root / "fs")]
+    )
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["episodes"] == 2 and report["seed"] == 1 and report["weights"]["weights"] == "random"
+    assert 0 <= report["scores"]["f1"] <= 1 and len(report["scores"]["confusion"]) == 2
+    every = cli("evaluate", str(root / "model"), str(dataset), "--all", "--noise", "0.2", features=str(root / "fs"))
+    assert every.exit_code == 0 and "all (10 episodes)" in every.stdout
+
+
+def test_identify_prints_class_probabilities_attention_and_gradcam(workspace):
+    root, dataset, _ = workspace
+    png = root / "cam.png"
+    args = ["identify", str(dataset / "loc-0"), "--model", str(root / "model"), "--gradcam", str(png), "--frame", "3"]
+    result = CliRunner().invoke(main, [*args, "--json", "--features-dir", str(root / "fs")])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["label"] in CLASSES and sum(report["probabilities"].values()) == pytest.approx(1.0)
+    assert [f["index"] for f in report["frames"]] == [0, 2, 3]
+    assert sum(f["attention"] for f in report["frames"]) == pytest.approx(1.0)
+    assert report["gradcam"]["frame_index"] == 3 and png.stat().st_size > 0
+    text = cli("identify", str(dataset / "loc-0"), "--model", str(root / "model"), features=str(root / "fs"))
+    assert text.exit_code == 0 and "attention per frame" in text.stdout and "probabilities" in text.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--set", "backbone=vgg19"], "backbone"),
+        (["--set", "modalities=[]"], "at least one modality"),
+        (["--set", "epochs"], "expected KEY=VALUE"),
+        (["--set", "preprocess.max_frames=0"], "max_frames"),
+    ],
+)
+def test_train_reports_bad_settings_as_errors(workspace, args, message):
+    root, dataset, _ = workspace
+    result = CliRunner().invoke(main, ["train", str(dataset), *args, "--out", str(root / "bad")])
+    assert result.exit_code == 1 and message in result.stderr and "Traceback" not in result.stderr
+
+
+def test_identify_errors(workspace):
+    root, dataset, _ = workspace
+    model = ("--model", str(root / "model"))
+    gradcam = ("--gradcam", str(root / "x.png"), "--frame", "1")
+    wrong = cli("identify", str(dataset / "loc-0"), *model, *gradcam, features=str(root / "fs"))
+    assert wrong.exit_code == 1 and "frame 1 is not one the model sees" in wrong.stderr
+    missing = CliRunner().invoke(main, ["identify", str(dataset / "loc-0"), "--model", str(root)])
+    assert missing.exit_code == 1 and "not a clue-ai model folder" in missing.stderr
+    other = write_dataset(
+        root / "other", [make_episode("a", "SAFE"), make_episode("b", "SAFE", seed=1)], classes=["SAFE"]
+    )
+    mismatch = cli("identify", str(other / "a"), *model, features=str(root / "fs"))
+    assert mismatch.exit_code == 1 and "trained on classes" in mismatch.stderr
+
+
+def test_help_everywhere():
+    for command in ("train", "evaluate", "identify"):
+        result = CliRunner().invoke(main, [command, "--help"])
+        assert result.exit_code == 0 and "Usage" in result.stdout
