@@ -5,9 +5,13 @@ from __future__ import annotations
 import click
 
 from clue_ai import __version__
+from clue_ai.cli.bench import bench_group, reproduce
 from clue_ai.cli.common import CliState, ClueAIGroup
 from clue_ai.cli.dataset import dataset_group
+from clue_ai.cli.imports import import_group
 from clue_ai.cli.methods import methods_group
+from clue_ai.cli.model import evaluate_command, identify_command, train_command
+from clue_ai.cli.simulate import simulate
 
 
 @click.group(cls=ClueAIGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -20,4 +24,11 @@ def main(ctx: click.Context, quiet: bool) -> None:
 
 
 main.add_command(dataset_group)
+main.add_command(import_group)
 main.add_command(methods_group)
+main.add_command(bench_group)
+main.add_command(reproduce)
+main.add_command(train_command)
+main.add_command(evaluate_command)
+main.add_command(identify_command)
+main.add_command(simulate)

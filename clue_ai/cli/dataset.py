@@ -62,3 +62,15 @@ def info(path: Path, as_json: bool) -> None:
         stats.add_row(name, *cells)
     out.print(stats)
     out.print("modalities: " + ", ".join(f"{k} {v}" for k, v in summary["modalities"].items()), markup=False)
+
+
+@dataset_group.command("preview")
+@click.argument("path", type=click.Path(path_type=Path))
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="PNG file to write.")
+@click.option("--episodes", "episodes", multiple=True, help="Episode ids to show (default: one per class).")
+def preview(path: Path, out: Path, episodes: tuple[str, ...]) -> None:
+    """Draw a contact sheet of PATH: per class one episode's frames, spectrogram and gripper curves."""
+    from clue_ai.data.preview import render_preview
+
+    written = render_preview(Dataset.open(path), out, episodes or None)
+    state().out.print(f"wrote {written}", markup=False)

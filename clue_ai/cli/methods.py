@@ -38,8 +38,8 @@ def method_info(name: str) -> dict[str, Any]:
     }
 
 
-def _params_table(info: dict[str, Any]) -> Table:
-    table = Table("parameter", "type", "default", "description", title=f"{info['name']}  ({info['class']})")
+def _params_table(info: dict[str, Any], title: str | None = None) -> Table:
+    table = Table("parameter", "type", "default", "description", title=title)
     for param in info["params"]:
         cells = (param["name"], param["type"], json.dumps(param["default"]), param["description"])
         table.add_row(*(Text(cell) for cell in cells))  # Text: "list[str]" is not rich markup
@@ -79,7 +79,7 @@ def list_methods(as_json: bool) -> None:
             out.print(Text(f"{info['name']}: {info['error']}", style="bold red"))
             continue
         out.print(Text.assemble((info["name"], "bold"), f": {info['summary']}"))
-        out.print(_params_table(info))
+        out.print(_params_table(info, title=info["class"]))
 
 
 @methods_group.command("show")

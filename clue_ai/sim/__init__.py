@@ -1,0 +1,19 @@
+"""The physics-simulated benchmark dataset: pybullet scenes where every anomaly is caused, not painted in.
+
+``simulate_episode`` gives one episode in memory; ``generate_dataset`` writes a native dataset.
+"""
+
+from clue_ai.sim.episode import SimConfig, simulate_episode
+from clue_ai.sim.generate import PAPER_COUNTS, generate_dataset, parse_counts, plan
+from clue_ai.sim.scenarios import CLASSES, TASKS
+
+__all__ = [
+    "CLASSES",
+    "PAPER_COUNTS",
+    "TASKS",
+    "SimConfig",
+    "generate_dataset",
+    "parse_counts",
+    "plan",
+    "simulate_episode",
+]

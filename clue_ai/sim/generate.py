@@ -1,0 +1,214 @@
+"""Generating a whole simulated dataset: episode plan, per-episode seeds, parallel workers, resume.
+
+Each episode's seed is derived from (dataset seed, episode index) alone, so the data do not depend on
+the number of workers or the order in which episodes finish. Episode ids are a seeded shuffle of the
+indices, so an id says nothing about the class.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Mapping
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from clue_ai import __version__
+from clue_ai.data import DatasetWriter
+from clue_ai.data.native import DATASET_FILE
+from clue_ai.errors import ConfigError
+from clue_ai.sim.episode import SimConfig, simulate_episode
+from clue_ai.sim.scenarios import CLASSES, TASKS
+
+PAPER_COUNTS: dict[str, int] = {"SAFE": 68, "LOC": 22, "DIS": 41, "EUA": 33, "OTA": 18, "SPC": 43, "FCA": 24}
+"""The paper's 249 Baxter episodes per class."""
+GENERATOR = "clue_ai.sim"
+FRAME_CODEC, JPEG_QUALITY, AUDIO_SUBTYPE = "jpg", 90, "PCM_16"
+
+
+@dataclass(frozen=True)
+class Job:
+    """One planned episode."""
+
+    id: str
+    label: str
+    task: str
+    seed: int
+
+
+def parse_counts(text: str) -> dict[str, int]:
+    """``paper`` → the paper's counts; ``N`` → N episodes of every class."""
+    if text.strip().lower() == "paper":
+        return dict(PAPER_COUNTS)
+    try:
+        n = int(text)
+    except ValueError:
+        raise ConfigError(f"--counts must be 'paper' or a positive integer, got {text!r}") from None
+    if n < 1:
+        raise ConfigError(f"--counts must be at least 1 episode per class, got {n}")
+    return {label: n for label in CLASSES}
+
+
+def check_counts(counts: Mapping[str, int]) -> dict[str, int]:
+    unknown = sorted(set(counts) - set(CLASSES))
+    if unknown:
+        raise ConfigError(f"unknown classes {unknown} in counts; the classes are {CLASSES}")
+    bad = {k: v for k, v in counts.items() if not isinstance(v, (int, np.integer)) or v < 0}
+    if bad:
+        raise ConfigError(f"episode counts must be non-negative integers, got {bad}")
+    if sum(counts.values()) == 0:
+        raise ConfigError("counts ask for no episodes at all")
+    return {label: int(counts.get(label, 0)) for label in CLASSES}
+
+
+def plan(counts: Mapping[str, int], seed: int) -> list[Job]:
+    """Every episode of the dataset: class, task (cycling through the class's tasks so each occurs), seed, id."""
+    entries = [(label, k) for label in CLASSES for k in range(counts.get(label, 0))]
+    ids = np.random.default_rng(np.random.SeedSequence([seed, 0x1D])).permutation(len(entries))
+    jobs = []
+    for index, (label, k) in enumerate(entries):
+        episode_seed = int(np.random.SeedSequence([seed, index]).generate_state(1, dtype=np.uint32)[0])
+        tasks = TASKS[label]
+        jobs.append(Job(f"ep{ids[index]:04d}", label, tasks[k % len(tasks)], episode_seed))
+    return jobs
+
+
+def _simulate_and_write(job: Job, config: SimConfig, writer: DatasetWriter) -> str:
+    episode = simulate_episode(job.label, job.seed, job.id, job.task, config)
+    writer.write(episode)
+    return job.id
+
+
+def _provenance(counts: dict[str, int], seed: int, config: SimConfig) -> dict[str, Any]:
+    return {
+        "generator": GENERATOR,
+        "version": __version__,
+        "seed": int(seed),
+        "counts": counts,
+        "config": asdict(config),
+        "physics": "pybullet DIRECT, TinyRenderer",
+    }
+
+
+def _sensors(config: SimConfig) -> dict[str, dict[str, Any]]:
+    return {
+        "camera": {
+            "rate_hz": config.camera_hz,
+            "width": config.width,
+            "height": config.height,
+            "depth": config.depth,
+            "depth_unit": "mm",
+            "codec": FRAME_CODEC,
+            "mount": "head, above and behind the robot",
+        },
+        "microphone": {"rate_hz": config.sample_rate, "channels": 1, "mount": "robot torso", "subtype": AUDIO_SUBTYPE},
+        "gripper": {"rate_hz": config.proprio_hz, "channels": ["openness", "force"], "force_unit": "N"},
+    }
+
+
+def _check_output(out: Path, provenance: dict[str, Any]) -> bool:
+    """Whether ``out`` holds an earlier run of the same generation (resume); errors if it holds something else."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} exists and is not a folder")
+    parent = out if out.exists() else next(p for p in out.parents if p.exists())
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"--out {out}: cannot write in {parent}")
+    info = out / DATASET_FILE
+    if not info.is_file():
+        return False
+    old = (yaml.safe_load(info.read_text()) or {}).get("provenance", {})
+    if {k: old.get(k) for k in provenance} != provenance:
+        raise ConfigError(
+            f"{out} holds a dataset generated with other settings ({old.get('generator')}, seed "
+            f"{old.get('seed')}, counts {old.get('counts')}); choose another --out"
+        )
+    return True
+
+
+def generate_dataset(
+    out: str | Path,
+    counts: Mapping[str, int] | None = None,
+    per_class: int | None = None,
+    seed: int = 0,
+    workers: int = 1,
+    width: int = 640,
+    height: int = 480,
+    camera_hz: float = 1.0,
+    depth: bool = True,
+    name: str = "clue-ai-sim",
+    progress: Callable[[int], None] | None = None,
+    on_start: Callable[[int, int], None] | None = None,
+) -> str:
+    """Simulate a dataset into ``out`` (resuming an interrupted run of the same settings); returns its fingerprint.
+
+    ``counts`` maps classes to episode numbers (default: the paper's 249); ``per_class`` gives every class
+    the same number instead. ``progress(n)`` is called as episodes finish; ``on_start(done, total)`` once the
+    episodes already on disk are known.
+    """
+    if counts is not None and per_class is not None:
+        raise ConfigError("give either counts or per_class, not both")
+    if per_class is not None:
+        counts = parse_counts(str(per_class))
+    counts = check_counts(counts if counts is not None else PAPER_COUNTS)
+    if workers < 1:
+        raise ConfigError(f"workers must be at least 1, got {workers}")
+    config = SimConfig(width=width, height=height, camera_hz=camera_hz, depth=depth)
+    out = Path(out)
+    provenance = _provenance(counts, seed, config)
+    resume = _check_output(out, provenance)
+    writer = DatasetWriter(
+        out,
+        name=name,
+        classes=CLASSES,
+        sensors=_sensors(config),
+        provenance=provenance,
+        frame_codec=FRAME_CODEC,
+        jpeg_quality=JPEG_QUALITY,
+        audio_subtype=AUDIO_SUBTYPE,
+        resume=resume,
+    )
+    jobs = plan(counts, seed)
+    done = writer.complete_ids()
+    todo = [job for job in jobs if job.id not in done]
+    if on_start:
+        on_start(len(jobs) - len(todo), len(jobs))
+    if workers == 1 or len(todo) <= 1:
+        for job in todo:
+            _simulate_and_write(job, config, writer)
+            if progress:
+                progress(1)
+    else:
+        _run_pool(todo, config, writer, workers, progress)
+    return writer.finalize()
+
+
+def _run_pool(jobs: list[Job], config: SimConfig, writer: DatasetWriter, workers: int, progress) -> None:
+    """Run jobs on ``workers`` processes (each with its own pybullet client), keeping at most 2×workers queued."""
+    context = multiprocessing.get_context("spawn")
+    pending: set[Future] = set()
+    queue = iter(jobs)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        try:
+            for job in queue:
+                pending.add(pool.submit(_simulate_and_write, job, config, writer))
+                if len(pending) >= 2 * workers:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    _collect(finished, progress)
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                _collect(finished, progress)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def _collect(finished: set[Future], progress) -> None:
+    for future in finished:
+        future.result()  # re-raises a worker's error here
+        if progress:
+            progress(1)

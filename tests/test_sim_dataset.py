@@ -1,0 +1,222 @@
+"""The simulated dataset: valid, deterministic, resumable, and its cues come from the physics.
+
+One small dataset (2 episodes per class, 160×120) is generated once per session and shared.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from clue_ai.cli import main
+from clue_ai.data import Dataset
+from clue_ai.errors import ConfigError
+from clue_ai.sim import CLASSES, SimConfig, generate_dataset, parse_counts, plan, simulate_episode
+
+SMALL = {"width": 160, "height": 120}
+GRASP_TASKS = ("pick-place", "put-in", "stack")
+
+
+@pytest.fixture(scope="session")
+def sim_dataset(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
+    root = tmp_path_factory.mktemp("sim") / "ds"
+    generate_dataset(root, per_class=2, seed=7, workers=2, **SMALL)
+    return Dataset.open(root)
+
+
+def _episodes(dataset: Dataset, label: str, tasks: tuple[str, ...] | None = None):
+    return [
+        dataset.load(i)
+        for i in dataset.ids
+        if dataset.meta(i).label == label and (tasks is None or dataset.meta(i).task in tasks)
+    ]
+
+
+def test_dataset_is_valid_and_complete(sim_dataset: Dataset) -> None:
+    assert sim_dataset.check() == []
+    assert sim_dataset.classes == CLASSES
+    assert sorted(sim_dataset.labels) == sorted(CLASSES * 2)
+    info = sim_dataset.info
+    assert info.provenance["generator"] == "clue_ai.sim" and info.provenance["seed"] == 7
+    assert info.sensors["microphone"]["rate_hz"] == 16000 and info.sensors["gripper"]["rate_hz"] == 100
+    episode = sim_dataset.load(sim_dataset.ids[0])
+    assert episode.frames.shape[1:] == (120, 160, 3) and episode.depth.shape == episode.frames.shape[:3]
+    assert 20 < float(np.median(np.asarray(episode.depth[0]))) < 3000  # millimetres to the table
+    for i in sim_dataset.ids:
+        meta = sim_dataset.meta(i)
+        if meta.label == "SAFE":
+            assert meta.anomaly_time is None and meta.detection_time is None
+        else:
+            assert 0 <= meta.anomaly_time <= meta.detection_time <= meta.duration
+
+
+def test_overturned_object_ends_tipped(sim_dataset: Dataset) -> None:
+    for episode in _episodes(sim_dataset, "OTA"):
+        assert episode.meta["outcome"]["target_final_tilt_deg"] > 60
+    for episode in _episodes(sim_dataset, "SAFE", ("push",)):
+        assert episode.meta["outcome"]["target_final_tilt_deg"] < 10
+
+
+def test_overflow_leaves_chickpeas_on_the_table(sim_dataset: Dataset) -> None:
+    for episode in _episodes(sim_dataset, "SPC"):
+        outcome = episode.meta["outcome"]
+        assert outcome["spilled_initial"] == 0 and outcome["spilled_final"] >= 12
+
+    for episode in _episodes(sim_dataset, "SAFE", ("pour",)):
+        assert episode.meta["outcome"]["spilled_final"] <= 6
+
+
+def test_removed_object_leaves_the_view(sim_dataset: Dataset) -> None:
+    for episode in _episodes(sim_dataset, "DIS"):
+        seen = episode.meta["visible_px"]["target"]
+        assert seen[0] > 0 and seen[-1] == 0
+    for episode in _episodes(sim_dataset, "LOC"):
+        seen = episode.meta["visible_px"]["target"]
+        assert seen[0] > 0 and seen[-1] > 0 and episode.meta["outcome"]["target_displacement_m"] > 0.08
+
+
+def _while_closed(episode, grasp_time: float) -> np.ndarray:
+    """Gripper samples from just after a close until the gripper next opens."""
+    times, proprio = episode.proprio_times, episode.proprio
+    after = times > grasp_time + 0.05
+    reopened = np.flatnonzero(after & (proprio[:, 0] > 0.9))
+    end = times[reopened[0]] if len(reopened) else times[-1]
+    return proprio[after & (times < end - 0.3)]
+
+
+def test_grasp_on_nothing_reads_closed_without_force(sim_dataset: Dataset) -> None:
+    for label in ("LOC", "DIS"):
+        for episode in _episodes(sim_dataset, label, GRASP_TASKS):
+            first = episode.meta["robot"]["grasps"][0]
+            assert first["object"] is None
+            closed = _while_closed(episode, first["time"])
+            assert len(closed) > 10
+            assert np.percentile(closed[:, 0], 90) < 0.05 and np.median(closed[:, 1]) < 0.5
+    for episode in _episodes(sim_dataset, "SAFE", GRASP_TASKS):
+        first = episode.meta["robot"]["grasps"][0]
+        held = _while_closed(episode, first["time"])
+        assert first["object"] is not None and len(held) > 10
+        assert np.median(held[:, 0]) > 0.2 and np.median(held[:, 1]) > 5
+
+
+def test_collapsing_tower_loses_height_with_loud_impacts(sim_dataset: Dataset) -> None:
+    for episode in _episodes(sim_dataset, "EUA"):
+        outcome = episode.meta["outcome"]
+        size = episode.meta["scene"]["params"]["block_size_m"]
+        assert outcome["tower_height_peak_m"] - outcome["tower_height_final_m"] > 0.8 * size
+        rate = episode.sample_rate
+        window = int(0.1 * rate)
+        rms = np.sqrt(np.mean(episode.audio[: len(episode.audio) // window * window].reshape(-1, window) ** 2, 1))
+        start = int(episode.anomaly_time / 0.1)
+        assert rms[start : int(episode.detection_time / 0.1) + 10].max() > 3 * np.median(rms)
+
+
+def test_nuisance_features_do_not_give_the_class_away(sim_dataset: Dataset) -> None:
+    """Duration, first-frame colour, objects at t=0 and task id: a classifier on these stays far from perfect."""
+    from sklearn.model_selection import StratifiedKFold, cross_val_score
+    from sklearn.tree import DecisionTreeClassifier
+
+    tasks = sorted({sim_dataset.meta(i).task for i in sim_dataset.ids})
+    rows, labels = [], []
+    for i in sim_dataset.ids:
+        meta = sim_dataset.meta(i)
+        episode = sim_dataset.load(i)
+        colour = np.asarray(episode.frames[0], dtype=float).mean(axis=(0, 1))
+        onehot = [float(meta.task == t) for t in tasks]
+        rows.append([meta.duration, *colour, meta.meta["scene"]["objects_at_t0"], *onehot])
+        labels.append(meta.label)
+    x, y = np.array(rows), np.array(labels)
+    folds = StratifiedKFold(n_splits=2, shuffle=True, random_state=0)
+    accuracy = cross_val_score(DecisionTreeClassifier(max_depth=4, random_state=0), x, y, cv=folds).mean()
+    assert accuracy < 0.7, f"nuisance features identify the class ({accuracy:.2f})"
+
+
+def test_same_seed_same_data_regardless_of_workers(tmp_path: Path) -> None:
+    counts = {"OTA": 1, "LOC": 1}
+    one = generate_dataset(tmp_path / "a", counts=counts, seed=3, workers=1, **SMALL)
+    two = generate_dataset(tmp_path / "b", counts=counts, seed=3, workers=2, **SMALL)
+    assert one == two
+    other = generate_dataset(tmp_path / "c", counts=counts, seed=4, workers=1, **SMALL)
+    assert other != one
+
+
+def test_episode_seed_depends_only_on_dataset_seed_and_index() -> None:
+    jobs = plan({"SAFE": 5, "OTA": 2}, seed=1)
+    assert [j.seed for j in jobs] == [j.seed for j in plan({"SAFE": 5, "OTA": 2}, seed=1)]
+    assert {j.task for j in jobs if j.label == "SAFE"} == {"pick-place", "push", "stack", "pour", "put-in"}
+    assert len({j.id for j in jobs}) == len(jobs)
+    a = simulate_episode("OTA", 11, config=SimConfig(**SMALL))
+    b = simulate_episode("OTA", 11, config=SimConfig(**SMALL))
+    assert np.array_equal(a.frames, b.frames) and np.array_equal(a.audio, b.audio)
+    assert np.array_equal(a.proprio, b.proprio)
+
+
+def test_interrupted_generation_resumes_to_the_same_dataset(tmp_path: Path) -> None:
+    counts = {"OTA": 2, "SAFE": 1}
+    reference = generate_dataset(tmp_path / "ref", counts=counts, seed=5, **SMALL)
+    out = tmp_path / "ds"
+
+    def interrupt(_n: int) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        generate_dataset(out, counts=counts, seed=5, progress=interrupt, **SMALL)
+    written = [p for p in out.iterdir() if p.is_dir()]
+    assert len(written) == 1
+    shutil.copytree(written[0], out / f".partial-{written[0].name}-deadbeef")  # a write killed half-way
+    assert Dataset.open(out).check()  # unfinished: no fingerprint, a partial folder
+    assert generate_dataset(out, counts=counts, seed=5, **SMALL) == reference
+    assert Dataset.open(out).check() == []
+
+
+def test_bad_input_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="--counts"):
+        parse_counts("lots")
+    with pytest.raises(ConfigError, match="at least 1"):
+        parse_counts("0")
+    with pytest.raises(ConfigError, match="unknown classes"):
+        generate_dataset(tmp_path / "x", counts={"NOPE": 1})
+    generate_dataset(tmp_path / "y", counts={"OTA": 1}, seed=1, **SMALL)
+    with pytest.raises(ConfigError, match="other settings"):
+        generate_dataset(tmp_path / "y", counts={"OTA": 1}, seed=2, **SMALL)
+    runner = CliRunner()
+    result = runner.invoke(main, ["simulate", "--out", str(tmp_path / "z"), "--counts", "many"])
+    assert result.exit_code == 1 and "--counts must be" in result.output
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        result = runner.invoke(main, ["simulate", "--out", str(locked / "ds"), "--counts", "1"])
+        assert result.exit_code == 1 and "cannot write" in result.output
+    finally:
+        locked.chmod(0o700)
+
+
+def test_preview_draws_one_row_per_class(sim_dataset: Dataset, tmp_path: Path) -> None:
+    from clue_ai.data.preview import pick_episodes
+
+    chosen = pick_episodes(sim_dataset)
+    assert [sim_dataset.meta(i).label for i in chosen] == CLASSES
+    out = tmp_path / "preview.png"
+    result = CliRunner().invoke(main, ["-q", "dataset", "preview", str(sim_dataset.root), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    import matplotlib.image
+
+    image = matplotlib.image.imread(out)
+    assert image.shape[0] > 1000 and image.std() > 0.05
+    result = CliRunner().invoke(
+        main, ["dataset", "preview", str(sim_dataset.root), "--out", str(out), "--episodes", "nope"]
+    )
+    assert result.exit_code == 1 and "not in" in result.output
+
+
+def test_meta_records_scene_parameters(sim_dataset: Dataset) -> None:
+    meta = json.loads((sim_dataset.root / sim_dataset.ids[0] / "meta.json").read_text())["meta"]
+    assert {"scene", "physics", "robot", "outcome", "seed"} <= set(meta)
+    assert meta["scene"]["tablecloth"] in ("light-grey", "white", "teal")
+    assert meta["scene"]["objects_at_t0"] == len(meta["scene"]["objects"]) >= 6
