@@ -173,3 +173,37 @@ def test_killed_run_resumes_without_duplicates(tiny_setup, mlflow_server, tmp_pa
 
     reference = {r.data.tags["config_hash"]: r.data.metrics["f1"] for r in _seed_runs(mlflow_server, "tiny_hmm")}
     assert {r.data.tags["config_hash"]: r.data.metrics["f1"] for r in runs} == reference
+
+
+def test_clue_ai_through_the_runner_with_gradcam(tiny_setup, mlflow_server, tmp_path):
+    """CLUE-AI (AlexNet, random weights) runs, records its provenance and a Grad-CAM map that renders."""
+    spec = {
+        "name": "tiny_clue",
+        "title": "Tiny CLUE-AI with Grad-CAM",
+        "dataset": "tiny",
+        "seeds": 1,
+        "test_size": 0.34,
+        "params": {"backbone": "alexnet", "pretrained": "random", "epochs": 2, "hidden": 16, "fusion_hidden": 8},
+        "preprocess": {"sample_hz": 1.0, "window_s": 4.0},
+        "variants": [{"label": "CLUE-AI", "params": {}}],
+        "outputs": [
+            {"kind": "table", "name": "tiny_clue", "metrics": ["train_seconds_per_epoch", "test_seconds"]},
+            {"kind": "gradcam", "name": "tiny_gradcam", "target_class": "OTA"},
+        ],
+    }
+    path = tmp_path / "tiny_clue.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    result = CliRunner().invoke(main, ["--quiet", "bench", "run", str(path), *_args(tiny_setup, mlflow_server)])
+    assert result.exit_code == 0, result.output
+    (run,) = _seed_runs(mlflow_server, "tiny_clue", "FINISHED")
+    assert '"weights": "random"' in run.data.tags["weights_provenance"]
+    assert run.data.metrics["store_frames_extracted"] > 0 and run.data.metrics["train_seconds_per_epoch"] > 0
+    artifacts = {a.path for a in MlflowClient(mlflow_server).list_artifacts(run.info.run_id)}
+    assert {"gradcam.npz", "gradcam.json"} <= artifacts
+    out = tmp_path / "report"
+    rendered = CliRunner().invoke(
+        main, ["bench", "render", str(path), "--out", str(out), *_args(tiny_setup, mlflow_server)]
+    )
+    assert rendered.exit_code == 0, rendered.output
+    assert (out / "figures" / "tiny_gradcam.png").stat().st_size > 5000
+    assert "random (not ImageNet) weights" in (out / "README.md").read_text()

@@ -190,12 +190,20 @@ def render_spec(
     return report
 
 
+def _weights_kind(provenance: str) -> str | None:
+    """The ``weights`` field of a run's recorded provenance (``random``, ``IMAGENET1K_V1``, ``file``)."""
+    try:
+        return json.loads(provenance).get("weights")
+    except (json.JSONDecodeError, AttributeError):
+        return None
+
+
 def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit: str, paper: dict[str, Any]) -> Path:
     """``reports/README.md``: every table and figure beside the paper's values, with provenance."""
     fingerprints = sorted(set().union(*(r.fingerprints for r in reports))) if reports else []
     provenance = sorted(set().union(*(r.provenance for r in reports))) if reports else []
     devices = sorted(set().union(*(r.devices for r in reports))) if reports else []
-    random_weights = any('"random"' in p or "random" in p for p in provenance)
+    random_weights = any(_weights_kind(p) == "random" for p in provenance)
     lines = [
         "# CLUE-AI reproduction report",
         "",

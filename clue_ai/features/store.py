@@ -66,7 +66,6 @@ class StoreStats:
     cache_hits: int = 0  # frame entries read from disk
     mfcc_computed: int = 0
     mfcc_hits: int = 0
-    extract_seconds: float = 0.0  # wall time inside backbone passes (so callers can separate training time)
     extract_seconds: float = 0.0  # wall time spent on missing frames: decode, crop, backbone, write
 
 
@@ -289,16 +288,13 @@ class FeatureStore:
 
     def forward(self, spec: BackboneSpec, images: np.ndarray) -> np.ndarray:
         """uint8 images ``[B, S, S, 3]`` → float32 features ``[B, D]`` (one counted backbone pass)."""
-        start = time.perf_counter()
         trunk = self.trunk(spec)
         batch = torch.from_numpy(imagenet_normalize(images)).to(self.device)
         with torch.inference_mode():
             out = trunk(batch.contiguous(memory_format=torch.channels_last))
-        features = out.float().cpu().numpy()
         self.stats.forward_passes += 1
         self.stats.frames_extracted += len(images)
-        self.stats.extract_seconds += time.perf_counter() - start
-        return features
+        return out.float().cpu().numpy()
 
     def mfcc(
         self, dataset_fingerprint: str, episodes: Sequence[Episode], preprocess: PreprocessConfig
