@@ -12,5 +12,6 @@ quick:
   params:
     clue-ai: {epochs: 12}
     violet-lstm: {epochs: 12}
+    ipca-hmm: {audio_params: {epochs: 12}}
   datasets:
     default: {path: sim-quick, simulate: {per_class: 6, seed: 0}}

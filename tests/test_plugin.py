@@ -2,7 +2,7 @@
 
 The package is the worked example of ``docs/add-a-baseline.md``, taken from that page, built and
 installed with pip into a throwaway folder that is put on the path: nothing in the registry is
-patched. (The test that runs a plugin through the benchmark runner comes with the runner.)
+patched; the plugin then runs through the benchmark runner like any built-in method.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from click.testing import CliRunner
 from synthetic_scenes import CLASSES, make_scene_dataset
 
@@ -124,3 +125,37 @@ def test_shown_by_the_cli(on_path: Path):
     shown = CliRunner().invoke(main, ["methods", "show", NAME])
     assert shown.exit_code == 0, shown.output
     assert "Nearest class centroid" in shown.output and "temperature" in shown.output
+
+
+def test_runs_through_the_benchmark_runner(plugin_path: Path, tmp_path: Path, mlflow_server: str):
+    """A spec naming the plugin runs in a fresh ``clue-ai`` process and lands in MLflow like any method."""
+    from mlflow.tracking import MlflowClient
+
+    writer = DatasetWriter(tmp_path / "data" / "scenes", name="plugin-bench", classes=CLASSES)
+    for episode in make_scene_dataset(3, seed=0):
+        writer.write(episode)
+    writer.finalize()
+    (tmp_path / "profile.yaml").write_text(yaml.safe_dump({"seeds": 2, "datasets": {"scenes": {"path": "scenes"}}}))
+    spec = {
+        "name": "plugin_bench",
+        "title": "A plugin through the runner",
+        "dataset": "scenes",
+        "seeds": 2,
+        "test_size": 0.34,
+        "method": NAME,
+        "variants": [{"label": "centroid", "params": {"temperature": 0.5}}],
+        "outputs": [{"kind": "table", "name": "plugin_bench"}],
+    }
+    (tmp_path / "spec.yaml").write_text(yaml.safe_dump(spec))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(plugin_path), os.environ.get("PYTHONPATH", "")])}
+    command = [shutil.which("clue-ai") or "clue-ai", "--quiet", "bench", "run", str(tmp_path / "spec.yaml")]
+    command += ["--profile", str(tmp_path / "profile.yaml"), "--tracking-uri", mlflow_server]
+    command += ["--data-dir", str(tmp_path / "data"), "--cache-dir", str(tmp_path / "cache")]
+    result = subprocess.run(command, capture_output=True, text=True, env=env)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "2 runs planned, 0 already recorded, 2 executed, 0 failed" in result.stdout
+    client = MlflowClient(mlflow_server)
+    experiment = client.get_experiment_by_name("plugin_bench")
+    runs = client.search_runs([experiment.experiment_id], filter_string="tags.role = 'seed'")
+    assert len(runs) == 2 and {r.data.tags["method"] for r in runs} == {NAME}
+    assert all(r.info.status == "FINISHED" and 0 <= r.data.metrics["f1"] <= 1 for r in runs)
