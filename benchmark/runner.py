@@ -63,7 +63,8 @@ class RunFailure:
 @dataclass
 class BenchResult:
     planned: int = 0
-    skipped: int = 0
+    skipped: int = 0  # already recorded in the spec's experiment
+    copied: int = 0  # recorded by another spec with the same config: copied, not re-run
     executed: int = 0
     removed_unfinished: int = 0
     failures: list[RunFailure] = field(default_factory=list)
@@ -116,10 +117,14 @@ def run_specs(
     progress=None,
     on_planned: Callable[[int], None] | None = None,
 ) -> BenchResult:
-    """Plan every spec, skip recorded runs, execute the rest; ``on_run_done(run, error)`` after each."""
+    """Plan, skip, copy and execute spec by spec; ``on_planned(total so far)``, ``on_run_done(run, error)``.
+
+    Specs run one after another so that a later spec finds the runs an earlier one recorded: a run
+    whose config hash is finished in another spec's experiment (the paper reuses its VGG16-LSTM
+    result in four tables) is copied with its artifacts instead of being trained again.
+    """
     tracker = Tracker(options.resolved_tracking_uri, options.artifact_root)
     result = BenchResult()
-    todo: list[tuple[RunConfig, RunEnv]] = []
     base_tags = {
         "git_commit": git_commit(),
         "clue_ai_version": __version__,
@@ -127,13 +132,16 @@ def run_specs(
         "device": options.device,
     }
     threads = threads_per_worker(options.workers)
+    to_do_total = 0
     for spec in specs:
         runs = plan(spec, options, progress)
         result.planned += len(runs)
         experiment_id = tracker.experiment_id(spec.name)
         result.removed_unfinished += tracker.delete_unfinished(experiment_id)
         done = tracker.finished_hashes(experiment_id)
+        elsewhere = tracker.finished_by_hash()
         parents: dict[str, str] = {}
+        todo: list[tuple[RunConfig, RunEnv]] = []
         for run in runs:
             if run.config_hash in done:
                 result.skipped += 1
@@ -141,6 +149,12 @@ def run_specs(
             if run.variant_hash not in parents:
                 tags = {**base_tags, "variant": run.variant, "method": run.method, "spec": spec.name}
                 parents[run.variant_hash] = tracker.parent_run_id(experiment_id, run.variant_hash, run.variant, tags)
+            name = f"{run.variant} · seed {run.seed}"
+            if run.config_hash in elsewhere:
+                tags = {"spec": spec.name, "variant": run.variant}
+                tracker.copy_run(elsewhere[run.config_hash], experiment_id, parents[run.variant_hash], name, tags)
+                result.copied += 1
+                continue
             env = RunEnv(
                 tracking_uri=options.resolved_tracking_uri,
                 experiment_id=experiment_id,
@@ -151,16 +165,19 @@ def run_specs(
                 tags={**base_tags, "spec": spec.name},
             )
             todo.append((run, env))
-    if on_planned:
-        on_planned(len(todo))
-    for run, error in _execute(todo, options.workers):
-        if error is None:
-            result.executed += 1
-        else:
-            result.failures.append(RunFailure(run, error))
-            log.error("run failed: %s seed %s of %s (%s): %s", run.variant, run.seed, run.spec, run.config_hash, error)
-        if on_run_done:
-            on_run_done(run, error)
+        to_do_total += len(todo)
+        if on_planned:
+            on_planned(to_do_total)
+        for run, error in _execute(todo, options.workers):
+            if error is None:
+                result.executed += 1
+            else:
+                result.failures.append(RunFailure(run, error))
+                log.error(
+                    "run failed: %s seed %s of %s (%s): %s", run.variant, run.seed, run.spec, run.config_hash, error
+                )
+            if on_run_done:
+                on_run_done(run, error)
     return result
 
 

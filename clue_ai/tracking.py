@@ -90,21 +90,43 @@ class Tracker:
 
     def finished_hashes(self, experiment_id: str) -> set[str]:
         """Config hashes of the experiment's finished seed runs."""
-        runs = self._children(experiment_id, "attributes.status = 'FINISHED'")
+        runs = self._children([experiment_id], "attributes.status = 'FINISHED'")
         return {r.data.tags["config_hash"] for r in runs}
+
+    def finished_by_hash(self) -> dict[str, Any]:
+        """Every finished seed run of every experiment, by config hash (the first recorded wins)."""
+        experiments = [e.experiment_id for e in self.client.search_experiments()]
+        found: dict[str, Any] = {}
+        for run in sorted(
+            self._children(experiments, "attributes.status = 'FINISHED'"), key=lambda r: r.info.start_time
+        ):
+            found.setdefault(run.data.tags["config_hash"], run)
+        return found
+
+    def copy_run(self, source: Any, experiment_id: str, parent_id: str, name: str, tags: Mapping[str, str]) -> str:
+        """Record an already finished run of the same config under another experiment: its params,
+        metrics and artifacts, tagged ``copied_from`` (identical configs give identical results)."""
+        own = {k: v for k, v in source.data.tags.items() if not k.startswith("mlflow.") and k != "role"}
+        with self.child_run(
+            experiment_id, parent_id, name, {**own, **tags, "copied_from": source.info.run_id}
+        ) as run_id:
+            self.log(run_id, params=source.data.params, metrics=source.data.metrics)
+            names = [a.path for a in self.client.list_artifacts(source.info.run_id) if not a.is_dir]
+            self.log_files(run_id, {n: self.read_artifact(source.info.run_id, n) for n in names})
+        return run_id
 
     def delete_unfinished(self, experiment_id: str) -> int:
         """Delete seed runs that never finished (killed or failed) so a rerun leaves no duplicate."""
-        runs = self._children(experiment_id, "attributes.status != 'FINISHED'")
+        runs = self._children([experiment_id], "attributes.status != 'FINISHED'")
         for run in runs:
             self.client.delete_run(run.info.run_id)
         return len(runs)
 
-    def _children(self, experiment_id: str, condition: str) -> list:
+    def _children(self, experiment_ids: list[str], condition: str) -> list:
         runs, token = [], None
         while True:
             page = self.client.search_runs(
-                [experiment_id],
+                experiment_ids,
                 filter_string=f"tags.role = 'seed' and {condition}",
                 max_results=1000,
                 page_token=token,
@@ -168,7 +190,7 @@ class Tracker:
         experiment_id = self.experiment_id(experiment_name, create=False)
         if experiment_id is None:
             return []
-        return self._children(experiment_id, "attributes.status = 'FINISHED'")
+        return self._children([experiment_id], "attributes.status = 'FINISHED'")
 
     def read_artifact(self, run_id: str, name: str) -> bytes:
         with tempfile.TemporaryDirectory() as folder:

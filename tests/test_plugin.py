@@ -153,7 +153,7 @@ def test_runs_through_the_benchmark_runner(plugin_path: Path, tmp_path: Path, ml
     command += ["--data-dir", str(tmp_path / "data"), "--cache-dir", str(tmp_path / "cache")]
     result = subprocess.run(command, capture_output=True, text=True, env=env)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "2 runs planned, 0 already recorded, 2 executed, 0 failed" in result.stdout
+    assert "2 runs planned, 0 already recorded, 0 copied from other specs, 2 executed, 0 failed" in result.stdout
     client = MlflowClient(mlflow_server)
     experiment = client.get_experiment_by_name("plugin_bench")
     runs = client.search_runs([experiment.experiment_id], filter_string="tags.role = 'seed'")

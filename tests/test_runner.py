@@ -107,7 +107,7 @@ def test_tiny_reproduction_through_mlflow_server(tiny_setup, mlflow_server, tmp_
     runner = CliRunner()
     first = runner.invoke(main, ["--quiet", "bench", "run", str(tiny_setup["spec"]), *_args(tiny_setup, mlflow_server)])
     assert first.exit_code == 0, first.output
-    assert "4 runs planned, 0 already recorded, 4 executed, 0 failed" in first.output
+    assert "4 runs planned, 0 already recorded, 0 copied from other specs, 4 executed, 0 failed" in first.output
 
     runs = _seed_runs(mlflow_server, "tiny_hmm", "FINISHED")
     assert len(runs) == 4 and len({r.data.tags["config_hash"] for r in runs}) == 4
@@ -125,7 +125,7 @@ def test_tiny_reproduction_through_mlflow_server(tiny_setup, mlflow_server, tmp_
         assert {"confusion.json", "confusion.png", "predictions.csv"} <= artifacts
 
     again = runner.invoke(main, ["--quiet", "bench", "run", str(tiny_setup["spec"]), *_args(tiny_setup, mlflow_server)])
-    assert "4 runs planned, 4 already recorded, 0 executed" in again.output
+    assert "4 runs planned, 4 already recorded, 0 copied from other specs, 0 executed" in again.output
     assert len(_seed_runs(mlflow_server, "tiny_hmm")) == 4
 
     outputs = []
@@ -146,10 +146,37 @@ def test_tiny_reproduction_through_mlflow_server(tiny_setup, mlflow_server, tmp_
     assert "Tiny IPCA-HMM comparison" in index and "simulated" in index
 
 
+def test_same_config_in_another_spec_is_copied_not_rerun(tiny_setup, mlflow_server, tmp_path):
+    runner = CliRunner()
+    recorded = runner.invoke(
+        main, ["--quiet", "bench", "run", str(tiny_setup["spec"]), *_args(tiny_setup, mlflow_server)]
+    )
+    assert recorded.exit_code == 0, recorded.output  # the original runs (recorded already when run after the e2e test)
+    spec = yaml.safe_load(tiny_setup["spec"].read_text())
+    spec["name"] = "tiny_copy"
+    path = tmp_path / "tiny_copy.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    result = runner.invoke(main, ["--quiet", "bench", "run", str(path), *_args(tiny_setup, mlflow_server)])
+    assert result.exit_code == 0, result.output
+    assert "0 already recorded, 4 copied from other specs, 0 executed" in result.output
+    originals = {r.data.tags["config_hash"]: r for r in _seed_runs(mlflow_server, "tiny_hmm", "FINISHED")}
+    copies = _seed_runs(mlflow_server, "tiny_copy", "FINISHED")
+    assert len(copies) == 4
+    client = MlflowClient(mlflow_server)
+    for copy in copies:
+        original = originals[copy.data.tags["config_hash"]]
+        assert copy.data.tags["copied_from"] == original.info.run_id and copy.data.tags["spec"] == "tiny_copy"
+        assert copy.data.metrics == original.data.metrics and copy.data.params == original.data.params
+        assert client.get_run(copy.data.tags["mlflow.parentRunId"]).info.experiment_id == copy.info.experiment_id
+        assert {a.path for a in client.list_artifacts(copy.info.run_id)} >= {"confusion.json", "predictions.csv"}
+
+
 def test_killed_run_resumes_without_duplicates(tiny_setup, mlflow_server, tmp_path):
-    """Kill a reproduction after its first finished run; the rerun completes it with the same results."""
+    """Kill a reproduction after its first finished run; the rerun completes it with the same results
+    as an uninterrupted reproduction."""
     spec = yaml.safe_load(tiny_setup["spec"].read_text())
     spec["name"] = "tiny_resume"
+    spec["params"]["n_iter"] = 6  # a config no other test has recorded, so every run really executes
     spec_path = tmp_path / "tiny_resume.yaml"
     spec_path.write_text(yaml.safe_dump(spec))
     command = [sys.executable, "-m", "clue_ai", "--quiet", "bench", "run", str(spec_path)]
@@ -167,11 +194,18 @@ def test_killed_run_resumes_without_duplicates(tiny_setup, mlflow_server, tmp_pa
 
     resumed = CliRunner().invoke(main, ["--quiet", "bench", "run", str(spec_path), *_args(tiny_setup, mlflow_server)])
     assert resumed.exit_code == 0, resumed.output
-    assert f"{finished_before} already recorded, {4 - finished_before} executed" in resumed.output
+    assert f"{finished_before} already recorded, 0 copied from other specs, {4 - finished_before} executed" in (
+        resumed.output
+    )
     runs = _seed_runs(mlflow_server, "tiny_resume")
     assert len(runs) == 4 and all(r.info.status == "FINISHED" for r in runs)
 
-    reference = {r.data.tags["config_hash"]: r.data.metrics["f1"] for r in _seed_runs(mlflow_server, "tiny_hmm")}
+    reference_uri = f"sqlite:///{tmp_path / 'reference.db'}"
+    uninterrupted = CliRunner().invoke(
+        main, ["--quiet", "bench", "run", str(spec_path), *_args(tiny_setup, reference_uri)]
+    )
+    assert uninterrupted.exit_code == 0, uninterrupted.output
+    reference = {r.data.tags["config_hash"]: r.data.metrics["f1"] for r in _seed_runs(reference_uri, "tiny_resume")}
     assert {r.data.tags["config_hash"]: r.data.metrics["f1"] for r in runs} == reference
 
 

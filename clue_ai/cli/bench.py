@@ -73,7 +73,8 @@ def _run(specs, options) -> bool:
     with progress_bar("runs", None) as advance:
         result = run_specs(specs, options, on_run_done=lambda run, error: advance(), on_planned=advance.set_total)
     out.print(
-        f"{result.planned} runs planned, {result.skipped} already recorded, {result.executed} executed, "
+        f"{result.planned} runs planned, {result.skipped} already recorded, {result.copied} copied from other specs, "
+        f"{result.executed} executed, "
         f"{len(result.failures)} failed"
         + (f", {result.removed_unfinished} unfinished removed" if result.removed_unfinished else ""),
         markup=False,
