@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -54,6 +55,7 @@ def test_frames_load_on_demand(tmp_path):
 def test_fingerprint_is_content_based(tmp_path):
     episodes = [make_episode("a", seed=1), make_episode("b", "LOC", seed=2)]
     first = Dataset.open(write_dataset(tmp_path / "one", episodes)).fingerprint
+    time.sleep(1.1)  # libsndfile would stamp float WAVs with the second of writing; the bytes must not change
     second = Dataset.open(write_dataset(tmp_path / "two", episodes)).fingerprint
     changed = Dataset.open(write_dataset(tmp_path / "three", [episodes[0], make_episode("b", "LOC", seed=9)]))
     assert first == second and first.startswith("sha256:")

@@ -36,6 +36,7 @@ import numpy as np
 import soundfile as sf
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from scipy.io import wavfile
 
 from clue_ai.data.episode import Episode
 from clue_ai.data.validate import episode_problems
@@ -247,6 +248,18 @@ def _write_times_csv(path: Path, header: list[str], columns: list[np.ndarray], f
             writer.writerow([fmt % v if fmt else v for fmt, v in zip(formats, row, strict=True)])
 
 
+def write_wav(path: Path, audio: np.ndarray, sample_rate: int, subtype: str) -> None:
+    """Write a mono WAV whose bytes depend only on the samples.
+
+    libsndfile stamps float WAVs with a PEAK chunk holding the time of writing, which would make
+    the dataset fingerprint change from run to run; scipy writes IEEE-float WAVs without one.
+    """
+    if subtype == "FLOAT":
+        wavfile.write(path, sample_rate, np.asarray(audio, dtype=np.float32))
+    else:
+        sf.write(path, audio, sample_rate, subtype=subtype)
+
+
 def mean_rate(times: np.ndarray | None) -> float | None:
     """Mean sample rate of a timestamp vector; None for fewer than two samples."""
     if times is None or len(times) < 2 or times[-1] <= times[0]:
@@ -343,7 +356,7 @@ class DatasetWriter:
             streams["frames"] = self._write_frames(episode, folder)
         if episode.audio is not None:
             audio = np.asarray(episode.audio, dtype=np.float32)
-            sf.write(folder / AUDIO_FILE, audio, int(episode.sample_rate), subtype=self.audio_subtype)
+            write_wav(folder / AUDIO_FILE, audio, int(episode.sample_rate), self.audio_subtype)
             streams["audio"] = {"sample_rate": int(episode.sample_rate), "samples": len(audio)}
         if episode.proprio is not None:
             proprio = np.asarray(episode.proprio, dtype=np.float32)
