@@ -41,6 +41,8 @@ class BenchOptions:
     cache_dir: Path = field(default_factory=default_cache_dir)
     simulate_missing: bool = True
     device: str = field(default_factory=default_device)
+    executor: str = "local"  # "local" (this process or a process pool) or "dask"
+    scheduler: str | None = None  # Dask scheduler address; None with executor="dask" starts a LocalCluster
 
     @property
     def resolved_tracking_uri(self) -> str:
@@ -168,7 +170,7 @@ def run_specs(
         to_do_total += len(todo)
         if on_planned:
             on_planned(to_do_total)
-        for run, error in _execute(todo, options.workers):
+        for run, error in _execute(todo, options):
             if error is None:
                 result.executed += 1
             else:
@@ -181,20 +183,51 @@ def run_specs(
     return result
 
 
-def _execute(todo: list[tuple[RunConfig, RunEnv]], workers: int):
-    """Yield ``(run, error-or-None)`` as runs complete, in this process or a process pool."""
-    if workers <= 1:
+def _execute(todo: list[tuple[RunConfig, RunEnv]], options: BenchOptions):
+    """Yield ``(run, error-or-None)`` as runs complete: in this process, a process pool, or on Dask."""
+    if not todo:
+        return
+    if options.executor == "dask":
+        yield from _execute_dask(todo, options)
+    elif options.workers <= 1:
         for run, env in todo:
             try:
                 execute_run(run, env)
                 yield run, None
             except Exception as error:  # one failing run must not lose the others
                 yield run, f"{type(error).__name__}: {error}"
-        return
-    context = multiprocessing.get_context("spawn")  # torch and forked OpenMP pools do not mix
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures = {pool.submit(execute_run, run, env): run for run, env in todo}
-        for future in as_completed(futures):
-            run = futures[future]
+    else:
+        context = multiprocessing.get_context("spawn")  # torch and forked OpenMP pools do not mix
+        with ProcessPoolExecutor(max_workers=options.workers, mp_context=context) as pool:
+            futures = {pool.submit(execute_run, run, env): run for run, env in todo}
+            for future in as_completed(futures):
+                error = future.exception()
+                yield futures[future], None if error is None else f"{type(error).__name__}: {error}"
+
+
+def _execute_dask(todo: list[tuple[RunConfig, RunEnv]], options: BenchOptions):
+    """The same runs as Dask tasks: on the cluster at ``options.scheduler``, or a LocalCluster of processes.
+
+    Every worker must see the dataset, the feature store and the tracking server at the same paths.
+    """
+    from dask.distributed import Client, LocalCluster
+    from dask.distributed import as_completed as dask_completed
+
+    cluster = None
+    if options.scheduler:
+        client = Client(options.scheduler)
+    else:
+        cluster = LocalCluster(n_workers=options.workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = {
+            client.submit(execute_run, run, env, key=f"run-{run.spec}-{run.config_hash}", retries=0): run
+            for run, env in todo
+        }
+        for future in dask_completed(futures):
             error = future.exception()
-            yield run, None if error is None else f"{type(error).__name__}: {error}"
+            yield futures[future], None if error is None else f"{type(error).__name__}: {error}"
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

@@ -20,10 +20,14 @@ from pathlib import Path
 from typing import Any
 
 from mlflow.entities import Metric, Param, RunStatus, RunTag
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from mlflow.utils.mlflow_tags import MLFLOW_PARENT_RUN_ID, MLFLOW_RUN_NAME
 
-os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # the runner shows its own progress
+# The suite shows its own progress, and its stdout carries results (JSON with --json): MLflow's download
+# bars and "View run at" links would be mixed into it.
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
 
 DEFAULT_DB = "mlflow.db"
 DEFAULT_ARTIFACTS = "mlartifacts"
@@ -71,7 +75,13 @@ class Tracker:
         if not create:
             return None
         location = f"{self.artifact_root.rstrip('/')}/{name}" if self.artifact_root else None
-        return self.client.create_experiment(name, artifact_location=location)
+        try:
+            return self.client.create_experiment(name, artifact_location=location)
+        except MlflowException:  # another process created it a moment ago
+            experiment = self.client.get_experiment_by_name(name)
+            if experiment is None:
+                raise
+            return experiment.experiment_id
 
     def parent_run_id(self, experiment_id: str, variant_hash: str, name: str, tags: Mapping[str, str]) -> str:
         """The variant's parent run (found by its hash, or created)."""

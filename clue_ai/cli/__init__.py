@@ -12,6 +12,7 @@ from clue_ai.cli.imports import import_group
 from clue_ai.cli.methods import methods_group
 from clue_ai.cli.model import evaluate_command, identify_command, train_command
 from clue_ai.cli.simulate import simulate
+from clue_ai.cli.tune import tune_command
 
 
 @click.group(cls=ClueAIGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -32,3 +33,4 @@ main.add_command(train_command)
 main.add_command(evaluate_command)
 main.add_command(identify_command)
 main.add_command(simulate)
+main.add_command(tune_command)

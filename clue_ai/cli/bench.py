@@ -22,20 +22,35 @@ ALL_SPECS = (
 
 
 def _options(
-    profile: str, workers: int, tracking_uri: str | None, data_dir: Path, cache_dir: Path | None, simulate: bool
+    profile: str,
+    workers: int,
+    tracking_uri: str | None,
+    data_dir: Path,
+    cache_dir: Path | None,
+    simulate: bool,
+    executor: str,
+    scheduler: str | None,
 ):
     from benchmark.runner import BenchOptions
 
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
+    if scheduler and executor != "dask":
+        raise ConfigError("--scheduler needs --executor dask")
     options = BenchOptions(
-        profile=profile, workers=workers, tracking_uri=tracking_uri, data_dir=data_dir, simulate_missing=simulate
+        profile=profile,
+        workers=workers,
+        tracking_uri=tracking_uri,
+        data_dir=data_dir,
+        simulate_missing=simulate,
+        executor=executor,
+        scheduler=scheduler,
     )
     return dataclasses.replace(options, cache_dir=cache_dir) if cache_dir else options
 
 
 def run_options(func):
-    """The options every running command shares."""
+    """The options every running command shares (they arrive as keyword arguments for :func:`_options`)."""
     decorators = [
         click.option("--profile", default="quick", show_default=True, help="quick, paper, or a profile YAML file."),
         click.option("--workers", default=1, show_default=True, help="Runs executed in parallel (processes)."),
@@ -54,10 +69,17 @@ def run_options(func):
             help="Feature store (default: $CLUE_AI_CACHE or ./cache/features).",
         ),
         click.option(
-            "--simulate/--no-simulate",
-            default=True,
+            "--simulate/--no-simulate", default=True, show_default=True, help="Simulate a missing profile dataset."
+        ),
+        click.option(
+            "--executor",
+            type=click.Choice(["local", "dask"]),
+            default="local",
             show_default=True,
-            help="Simulate a profile's dataset when it is missing.",
+            help="local: this process or a process pool; dask: a Dask cluster.",
+        ),
+        click.option(
+            "--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT); none = LocalCluster."
         ),
     ]
     for decorator in reversed(decorators):
@@ -116,11 +138,11 @@ def validate(specs: tuple[str, ...]) -> None:
 @bench_group.command("run")
 @click.argument("specs", nargs=-1, required=True)
 @run_options
-def run(specs, profile, workers, tracking_uri, data_dir, cache_dir, simulate) -> None:
+def run(specs, **run_settings) -> None:
     """Run SPECS (files or suite spec names): every variant × seed not yet recorded in MLflow."""
     from benchmark.spec import load_spec
 
-    options = _options(profile, workers, tracking_uri, data_dir, cache_dir, simulate)
+    options = _options(**run_settings)
     if not _run([load_spec(s) for s in specs], options):
         raise SystemExit(1)
 
@@ -129,12 +151,12 @@ def run(specs, profile, workers, tracking_uri, data_dir, cache_dir, simulate) ->
 @click.argument("specs", nargs=-1)
 @click.option("--out", type=click.Path(path_type=Path), default=Path("reports"), show_default=True)
 @run_options
-def render(specs, out, profile, workers, tracking_uri, data_dir, cache_dir, simulate) -> None:
+def render(specs, out, **run_settings) -> None:
     """Render tables, figures and the report index for SPECS (default: all) from recorded runs."""
     from benchmark.render.report import render_reproduction
     from benchmark.spec import load_spec
 
-    options = _options(profile, workers, tracking_uri, data_dir, cache_dir, simulate=False)
+    options = _options(**{**run_settings, "simulate": False})
     index = render_reproduction([load_spec(s) for s in specs or ALL_SPECS], options, out)
     state().out.print(str(index), markup=False)
 
@@ -149,7 +171,7 @@ def render(specs, out, profile, workers, tracking_uri, data_dir, cache_dir, simu
     help="Where the report is written.",
 )
 @run_options
-def reproduce(only, out, profile, workers, tracking_uri, data_dir, cache_dir, simulate) -> None:
+def reproduce(only, out, **run_settings) -> None:
     """Regenerate every table and figure of the paper: run all specs, then render the report."""
     from benchmark.render.report import render_reproduction
     from benchmark.spec import load_spec
@@ -159,7 +181,7 @@ def reproduce(only, out, profile, workers, tracking_uri, data_dir, cache_dir, si
     if unknown:
         raise ConfigError(f"unknown spec(s) {unknown}; choose from {list(ALL_SPECS)}")
     specs = [load_spec(name) for name in names]
-    options = _options(profile, workers, tracking_uri, data_dir, cache_dir, simulate)
+    options = _options(**run_settings)
     ok = _run(specs, options)
     index = render_reproduction(specs, options, out)
     state().out.print(f"report: {index}", markup=False)

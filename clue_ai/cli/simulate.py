@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+from contextlib import ExitStack
 from pathlib import Path
 
 import click
 
 from clue_ai.cli.common import progress_bar, state
-from clue_ai.sim import generate_dataset, parse_counts
 
 
 @click.command("simulate")
@@ -28,17 +28,19 @@ def simulate(
     out: Path, counts: str, seed: int, workers: int, width: int, height: int, camera_hz: float, depth: bool
 ) -> None:
     """Simulate a benchmark dataset into OUT; an interrupted run with the same settings resumes."""
+    from clue_ai.sim import generate_dataset, parse_counts  # pybullet prints a banner on import: only here
+
     parsed = parse_counts(counts)
-    bar: dict = {}
+    with ExitStack() as stack:
+        advance = []
 
-    def on_start(done: int, total: int) -> None:
-        if done:
-            state().err.print(f"resuming: {done} of {total} episodes already written")
-        bar["cm"] = progress_bar("simulating episodes", total)
-        bar["advance"] = bar["cm"].__enter__()
-        bar["advance"](done)
+        def on_start(done: int, total: int) -> None:
+            """The bar starts once the episodes already on disk (from an interrupted run) are known."""
+            if done:
+                state().err.print(f"resuming: {done} of {total} episodes already written")
+            advance.append(stack.enter_context(progress_bar("simulating episodes", total)))
+            advance[0](done)
 
-    try:
         fingerprint = generate_dataset(
             out,
             counts=parsed,
@@ -49,9 +51,6 @@ def simulate(
             camera_hz=camera_hz,
             depth=depth,
             on_start=on_start,
-            progress=lambda n: bar["advance"](n),
+            progress=lambda n: advance[0](n),
         )
-    finally:
-        if "cm" in bar:
-            bar["cm"].__exit__(None, None, None)
     state().out.print(f"wrote {sum(parsed.values())} episodes to {out} (fingerprint {fingerprint})", markup=False)

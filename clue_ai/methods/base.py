@@ -50,8 +50,10 @@ class MethodContext:
 
     ``report(step, value)`` is how a method publishes an intermediate validation score (one per
     epoch) so a tuner can prune it; it may raise the tuner's prune exception, which the method
-    must let through. ``noise_p``/``noise_seed`` are the pixel-dropout noise that
-    ``predict_proba`` applies to the frames it sees (the noise experiment); ``fit`` never adds it.
+    must let through. ``validation`` holds episodes an iterative method may score itself on after
+    each epoch for that report (a tuner's cross-validation fold); it must never train on them.
+    ``noise_p``/``noise_seed`` are the pixel-dropout noise that ``predict_proba`` applies to the
+    frames it sees (the noise experiment); ``fit`` never adds it.
     """
 
     classes: list[str]
@@ -65,6 +67,7 @@ class MethodContext:
     logger: logging.Logger = field(default_factory=lambda: logging.getLogger("clue_ai.method"))
     progress: Callable[[str, int | None], AbstractContextManager[Advance]] = no_progress
     report: Callable[[int, float], None] | None = None
+    validation: Sequence[Episode] | None = None
 
 
 class Method(ABC):

@@ -188,6 +188,7 @@ class ClueAI(Method):
         self.classes = list(ctx.classes)
         p = self.params
         train = list(train)
+        validation = validation if validation is not None else ctx.validation
         if validation is None and p.validation_fraction > 0:
             labels = [e.label for e in train]
             try:

@@ -1,0 +1,245 @@
+"""Hyperparameter tuning with Optuna, scored by cross-validation inside the training split.
+
+* **What is tuned.** The method's ``search_space(trial)`` suggests parameter overrides; fixed
+  overrides (``--set``) are applied on top and never tuned.
+* **The objective.** For the seed's stratified train/test split (:mod:`clue_ai.splits`, the same
+  split every benchmark run uses), a stratified ``folds``-fold cross-validation of the *training*
+  episodes only (scikit-learn's ``StratifiedKFold``, seeded): the mean weighted F1 over the folds.
+  The test split is never seen while tuning.
+* **Pruning.** A median pruner. Iterative methods publish one value per epoch through
+  ``ctx.report`` — for CLUE-AI the weighted F1 on the fold's held-out episodes, handed to it as
+  ``ctx.validation``. Only the first fold reports, so every trial's steps are comparable epochs.
+* **Storage.** A local Optuna journal file by default (safe for several processes on one host);
+  an RDB URL (``postgresql://…``, ``sqlite:///…``) for many machines. A study with the same name is
+  loaded and continued, so an interrupted study restarted with the same command goes on.
+* **MLflow.** A parent run per study (experiment ``tune-<study>``) and, through a small callback
+  of our own, a nested run per finished trial (complete, pruned or failed) with its parameters,
+  value, per-fold scores and state.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+import yaml
+from optuna.storages import JournalStorage
+from optuna.storages.journal import JournalFileBackend
+from optuna.trial import FrozenTrial, TrialState
+from sklearn.model_selection import StratifiedKFold
+
+from clue_ai.data import Dataset
+from clue_ai.errors import ConfigError
+from clue_ai.features import FeatureStore
+from clue_ai.methods import MethodContext, get_method, validate_params
+from clue_ai.metrics import score
+from clue_ai.preprocess import PreprocessConfig
+from clue_ai.splits import stratified_split
+from clue_ai.tracking import Tracker, resolve_tracking_uri
+
+log = logging.getLogger("clue_ai.tune")
+DEFAULT_JOURNAL = "optuna-journal.log"
+
+
+def open_storage(storage: str | None, workdir: Path = Path(".")) -> str | JournalStorage:
+    """An RDB URL as it is, otherwise a journal file (``storage`` as its path, default in ``workdir``)."""
+    if storage and "://" in storage:
+        return storage
+    path = Path(storage) if storage else workdir / DEFAULT_JOURNAL
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return JournalStorage(JournalFileBackend(str(path)))
+
+
+@dataclass
+class TuneSettings:
+    method: str
+    dataset: Path
+    n_trials: int | None = 10
+    timeout: float | None = None
+    storage: str | None = None
+    study: str | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    preprocess: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0
+    folds: int = 3
+    test_size: float = 0.2
+    cache_dir: Path = Path("cache/features")
+    device: str = "cpu"
+    tracking_uri: str | None = None
+
+    @property
+    def study_name(self) -> str:
+        return self.study or f"{self.method}-seed{self.seed}"
+
+
+class MlflowTrialLogger:
+    """Optuna callback: one nested MLflow run per finished trial under the study's parent run.
+
+    Written here because Optuna's own MLflowCallback is deprecated; it uses the suite's explicit
+    :class:`~clue_ai.tracking.Tracker` so the tracking URI is never implicit.
+    """
+
+    def __init__(self, tracker: Tracker, study_name: str, tags: Mapping[str, str]):
+        self.tracker = tracker
+        self.experiment_id = tracker.experiment_id(f"tune-{study_name}")
+        self.parent_id = tracker.parent_run_id(self.experiment_id, study_name, f"study {study_name}", tags)
+
+    def __call__(self, study: optuna.Study, trial: FrozenTrial) -> None:
+        tags = {
+            "trial": str(trial.number),
+            "state": trial.state.name,
+            "config_hash": f"{study.study_name}:{trial.number}",
+        }
+        with self.tracker.child_run(self.experiment_id, self.parent_id, f"trial {trial.number}", tags) as run_id:
+            metrics = {f"fold_{k}_f1": v for k, v in trial.user_attrs.get("fold_f1", {}).items()}
+            if trial.value is not None:
+                metrics["cv_f1"] = trial.value
+            metrics.update({f"epoch_value_{step}": v for step, v in trial.intermediate_values.items()})
+            params = {k: str(v) for k, v in trial.params.items()}
+            self.tracker.log(run_id, params=params, metrics=metrics)
+
+
+def training_split(settings: TuneSettings, dataset: Dataset) -> tuple[list[str], list[str]]:
+    """The seed's training episodes (ids, labels), checked to be enough for the cross-validation."""
+    split = stratified_split(dataset.ids, dataset.labels, dataset.fingerprint, settings.seed, settings.test_size)
+    train_ids = list(split.train)
+    labels = [dataset.meta(i).label for i in train_ids]
+    smallest = min(labels.count(c) for c in set(labels))
+    if settings.folds < 2 or smallest < settings.folds:
+        raise ConfigError(
+            f"{settings.folds}-fold cross-validation needs at least 2 folds and {settings.folds} training episodes "
+            f"per class; the smallest class has {smallest}"
+        )
+    return train_ids, labels
+
+
+def cross_validated_f1(
+    settings: TuneSettings, params: Mapping[str, Any], dataset: Dataset, trial: optuna.Trial | None = None
+) -> tuple[float, list[float]]:
+    """Mean weighted F1 of a stratified k-fold CV over the seed's training split (test split unseen)."""
+    method_cls = get_method(settings.method)
+    train_ids, labels = training_split(settings, dataset)
+    store = FeatureStore(settings.cache_dir, device=settings.device)
+    preprocess = PreprocessConfig(**settings.preprocess)
+    folds = StratifiedKFold(n_splits=settings.folds, shuffle=True, random_state=settings.seed)
+    scores = []
+    for k, (fit_idx, val_idx) in enumerate(folds.split(train_ids, labels)):
+        fit_eps = [dataset.load(train_ids[i]) for i in fit_idx]
+        val_eps = [dataset.load(train_ids[i]) for i in val_idx]
+
+        def report(step: int, value: float) -> None:
+            trial.report(value, step)
+            if trial.should_prune():
+                raise optuna.TrialPruned(f"pruned at epoch {step} (value {value:.3f})")
+
+        ctx = MethodContext(
+            classes=dataset.classes,
+            seed=settings.seed,
+            device=settings.device,
+            features=store,
+            preprocess=preprocess,
+            dataset_fingerprint=dataset.fingerprint,
+            logger=log,
+            report=report if trial is not None and k == 0 else None,
+            validation=val_eps,
+        )
+        method = method_cls(params)
+        method.fit(fit_eps, ctx)
+        predicted = method.predict(val_eps, ctx)
+        scores.append(score([e.label for e in val_eps], predicted, dataset.classes).f1)
+    return float(np.mean(scores)), scores
+
+
+def tune(settings: TuneSettings, tags: Mapping[str, str] | None = None) -> optuna.Study:
+    """Run (or continue) the study; every trial is logged to MLflow."""
+    method_cls = get_method(settings.method)
+    validate_params(method_cls, settings.overrides)  # fail before any trial on a bad --set
+    dataset = Dataset.open(settings.dataset)
+    training_split(settings, dataset)  # fail before any trial when the folds cannot be made
+    study = optuna.create_study(
+        study_name=settings.study_name,
+        storage=open_storage(settings.storage),
+        direction="maximize",
+        sampler=optuna.samplers.TPESampler(seed=settings.seed),
+        pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=1),
+        load_if_exists=True,
+    )
+    study.set_user_attr("method", settings.method)
+    study.set_user_attr("dataset_fingerprint", dataset.fingerprint)
+    run_tags = {**(tags or {}), "method": settings.method, "dataset_fingerprint": dataset.fingerprint}
+    callbacks = [MlflowTrialLogger(Tracker(resolve_tracking_uri(settings.tracking_uri)), settings.study_name, run_tags)]
+
+    def objective(trial: optuna.Trial) -> float:
+        params = {**method_cls.search_space(trial), **settings.overrides}
+        validate_params(method_cls, params)
+        value, folds = cross_validated_f1(settings, params, dataset, trial)
+        trial.set_user_attr("fold_f1", {str(k): v for k, v in enumerate(folds)})
+        return value
+
+    study.optimize(
+        objective,
+        n_trials=settings.n_trials,
+        timeout=settings.timeout,
+        callbacks=callbacks,
+        catch=(ConfigError,),
+    )
+    return study
+
+
+def best_overrides(study: optuna.Study, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """The best trial's parameters plus the fixed overrides: what a spec variant or ``clue-ai train`` takes."""
+    completed = [t for t in study.trials if t.state == TrialState.COMPLETE]
+    if not completed:
+        raise ConfigError(f"study {study.study_name!r} has no completed trial yet")
+    return {**study.best_trial.params, **overrides}
+
+
+def export_best(study: optuna.Study, overrides: Mapping[str, Any], path: Path) -> dict[str, Any]:
+    """Write the best parameters as a flat YAML of overrides (``clue-ai train --config`` / a spec's ``params_file``)."""
+    best = best_overrides(study, overrides)
+    header = (
+        f"# best of study {study.study_name!r} ({study.user_attrs.get('method')}), trial {study.best_trial.number}, "
+        f"cross-validated weighted F1 {study.best_value:.4f}\n"
+    )
+    path.write_text(header + yaml.safe_dump(best, sort_keys=True))
+    return best
+
+
+def load_overrides(path: Path) -> dict[str, Any]:
+    """Read an exported overrides file back."""
+    try:
+        values = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as error:
+        raise ConfigError(f"{path}: cannot read parameter overrides ({error})") from None
+    if not isinstance(values, dict):
+        raise ConfigError(f"{path}: must be a mapping of parameter names to values")
+    return values
+
+
+def describe(study: optuna.Study) -> dict[str, Any]:
+    states = [t.state.name for t in study.trials]
+    summary: dict[str, Any] = {"study": study.study_name, "trials": len(states)}
+    summary.update({s.lower(): states.count(s) for s in sorted(set(states))})
+    if any(t.state == TrialState.COMPLETE for t in study.trials):
+        summary.update({"best_value": study.best_value, "best_params": study.best_trial.params})
+    return summary
+
+
+__all__ = [
+    "DEFAULT_JOURNAL",
+    "MlflowTrialLogger",
+    "TuneSettings",
+    "best_overrides",
+    "cross_validated_f1",
+    "describe",
+    "export_best",
+    "load_overrides",
+    "open_storage",
+    "training_split",
+    "tune",
+]
