@@ -6,6 +6,7 @@ One small dataset (2 episodes per class, 160×120) is generated once per session
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -65,10 +66,10 @@ def test_overturned_object_ends_tipped(sim_dataset: Dataset) -> None:
 def test_overflow_leaves_chickpeas_on_the_table(sim_dataset: Dataset) -> None:
     for episode in _episodes(sim_dataset, "SPC"):
         outcome = episode.meta["outcome"]
-        assert outcome["spilled_initial"] == 0 and outcome["spilled_final"] >= 12
+        assert outcome["spilled_initial"] == 0 and outcome["spilled_final"] >= 6
 
     for episode in _episodes(sim_dataset, "SAFE", ("pour",)):
-        assert episode.meta["outcome"]["spilled_final"] <= 6
+        assert episode.meta["outcome"]["spilled_final"] <= 3
 
 
 def test_removed_object_leaves_the_view(sim_dataset: Dataset) -> None:
@@ -187,14 +188,15 @@ def test_bad_input_is_a_clear_error(tmp_path: Path) -> None:
     runner = CliRunner()
     result = runner.invoke(main, ["simulate", "--out", str(tmp_path / "z"), "--counts", "many"])
     assert result.exit_code == 1 and "--counts must be" in result.output
-    locked = tmp_path / "locked"
-    locked.mkdir()
-    locked.chmod(0o500)
-    try:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    result = runner.invoke(main, ["simulate", "--out", str(blocker / "ds"), "--counts", "1"])
+    assert result.exit_code == 1 and "cannot write" in result.output
+    if os.geteuid() != 0:  # root may write anywhere
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
         result = runner.invoke(main, ["simulate", "--out", str(locked / "ds"), "--counts", "1"])
         assert result.exit_code == 1 and "cannot write" in result.output
-    finally:
-        locked.chmod(0o700)
 
 
 def test_preview_draws_one_row_per_class(sim_dataset: Dataset, tmp_path: Path) -> None:

@@ -14,7 +14,7 @@ import pybullet as pb
 from scipy.spatial.transform import Rotation
 
 from clue_ai.sim.materials import MATERIALS
-from clue_ai.sim.robot import Action, Hand, Move, Pose
+from clue_ai.sim.robot import Hand, Move, Pose, Step
 from clue_ai.sim.world import BodyInfo, World
 
 SKIN_TONES = [(0.93, 0.76, 0.64), (0.80, 0.60, 0.45), (0.55, 0.38, 0.26), (0.36, 0.24, 0.17)]
@@ -54,15 +54,15 @@ class ExternalAgent(Hand):
         self.hold_constraint: int | None = None
         self.grabs: list[dict] = []
 
-    def at(self, pos: np.ndarray, duration: float, label: str = "agent-move") -> Action:
+    def at(self, pos: np.ndarray, duration: float, label: str = "agent-move") -> Move:
         return Move(Pose(np.asarray(pos, dtype=float), self.rot), duration, label)
 
-    def _begin(self, action: Action, t: float) -> None:
+    def _begin(self, action: Step, t: float) -> None:
         if isinstance(action, LetGo) and self.hold_constraint is not None:
             pb.removeConstraint(self.hold_constraint, physicsClientId=self.client)
             self.hold_constraint, self.held = None, None
 
-    def _end(self, action: Action, t: float) -> None:
+    def _end(self, action: Step, t: float) -> None:
         if isinstance(action, Grab):
             hand, horn = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
             obj, oorn = pb.getBasePositionAndOrientation(action.target, physicsClientId=self.client)

@@ -116,7 +116,7 @@ def _check_output(out: Path, provenance: dict[str, Any]) -> bool:
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} exists and is not a folder")
     parent = out if out.exists() else next(p for p in out.parents if p.exists())
-    if not os.access(parent, os.W_OK | os.X_OK):
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
         raise ConfigError(f"--out {out}: cannot write in {parent}")
     info = out / DATASET_FILE
     if not info.is_file():

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import pybullet as pb
@@ -76,6 +77,13 @@ class Wait:
 Action = Move | Fingers | Wait
 
 
+class Step(Protocol):
+    """Anything a scripted hand can schedule: the robot's actions and the external agent's grab/let-go."""
+
+    duration: float
+    label: str
+
+
 class Hand:
     """A body driven along scripted waypoints by a fixed constraint: shared by the robot and the external agent."""
 
@@ -88,13 +96,13 @@ class Hand:
         )
         self.max_force = max_force
         self.commanded = Pose(start.pos.copy(), start.rot)
-        self.plan: deque[tuple[float, Action]] = deque()
-        self.current: tuple[float, Action, Pose] | None = None
+        self.plan: deque[tuple[float, Step]] = deque()
+        self.current: tuple[float, Step, Pose] | None = None
         self.log: list[tuple[float, str]] = []  # (start time, action label)
         self.speed = 0.0  # commanded palm speed m/s, for the motor-noise model
         self._drive(start)
 
-    def schedule(self, start: float, actions: list[Action]) -> float:
+    def schedule(self, start: float, actions: list[Step]) -> float:
         """Queue ``actions`` to run one after another from time ``start``; returns their end time."""
         t = start
         for action in actions:
@@ -138,10 +146,10 @@ class Hand:
             self._end(self.current[1], t)
             self.current = None
 
-    def _begin(self, action: Action, t: float) -> None:
+    def _begin(self, action: Step, t: float) -> None:
         """Hook for subclasses: an action starts."""
 
-    def _end(self, action: Action, t: float) -> None:
+    def _end(self, action: Step, t: float) -> None:
         """Hook for subclasses: an action ends."""
 
 
@@ -179,13 +187,13 @@ class Gripper(Hand):
                 physicsClientId=self.client,
             )
 
-    def _begin(self, action: Action, t: float) -> None:
+    def _begin(self, action: Step, t: float) -> None:
         if isinstance(action, Fingers):
             if action.openness > self.target_openness:
                 self._release()
             self._set_fingers(action.openness)
 
-    def _end(self, action: Action, t: float) -> None:
+    def _end(self, action: Step, t: float) -> None:
         if isinstance(action, Fingers) and action.grasp and action.openness < 0.5 and self.grasped is None:
             self._try_grasp(t)
 

@@ -35,6 +35,7 @@ from clue_ai.sim.robot import (
     Gripper,
     Move,
     Pose,
+    Step,
     Wait,
     palm_height,
 )
@@ -49,13 +50,12 @@ TASKS: dict[str, list[str]] = {
     "EUA": ["stack"],
     "OTA": ["push"],
     "SPC": ["pour"],
-    "FCA": ["put-in", "stack"],
+    "FCA": ["put-in"],
 }
 WORKSPACE = ((-0.16, 0.30), (-0.30, 0.30))  # x, y ranges of the table area the head camera sees well
 HOME = np.array([-0.28, -0.3, 0.18])  # the arm's rest pose, low at the robot's right
 CHICKPEA_RADIUS = 0.006
 INTERVENING = ("LOC", "DIS")
-FREE_SURFACE = 28  # chickpeas of a pre-filled bowl that stay free: about the top layer and a half
 
 
 class Rejected(Exception):
@@ -175,7 +175,10 @@ def _block(world: World, rng, layout: Layout, name: str, xy=None, size=None) -> 
         body = world.add_box(name, (size / 2,) * 3, xy, yaw, _colour(rng), "wood")
     else:
         height = size * float(rng.uniform(1.0, 1.4))
-        body = world.add_box(name, (size / 2, size / 2, height / 2), xy, yaw, CARDBOARD, "cardboard", textured=True)
+        mass = float(rng.uniform(0.06, 0.15))  # a printed box with something in it, not an empty shell
+        body = world.add_box(
+            name, (size / 2, size / 2, height / 2), xy, yaw, CARDBOARD, "cardboard", textured=True, mass=mass
+        )
     return body, yaw
 
 
@@ -264,7 +267,7 @@ def _intervene(world: World, rng, layout: Layout, label: str, target: int, top: 
     agent = ExternalAgent(world, rng, side, start)
     hold = top + PALM_HALF_HEIGHT + 0.002
     t = float(rng.uniform(0.1, 0.4))
-    actions: list[Action] = [
+    actions: list[Step] = [
         agent.at([pos[0], pos[1], top + 0.12], float(rng.uniform(0.8, 1.0))),
         agent.at([pos[0], pos[1], hold], float(rng.uniform(0.3, 0.4))),
         Grab(target),
@@ -339,7 +342,7 @@ def _moved_outcome(label: str, rec: Recording, world: World, target: int, start_
     displacement = float(np.linalg.norm(final[:2] - start_xy))
     if moved_at is None:
         raise Rejected("the agent never moved the target")
-    if label == "LOC" and not (displacement > 0.08 and final[2] < 0.1 and seen[-1] > 20):
+    if label == "LOC" and not (displacement > 0.08 and final[2] < 0.1 and seen[-1] > 0):
         raise Rejected("LOC: target not relocated on the table in view")
     if label == "DIS" and seen[-1] > 0:
         raise Rejected("DIS: target still visible")
@@ -381,7 +384,7 @@ def build_pick_place(world: World, rng, label: str, task: str) -> Scenario:
 
 
 def build_put_in(world: World, rng, label: str, task: str) -> Scenario:
-    """put-in (and FCA's stack): a small block goes into an open box or bowl. FCA: the container is already
+    """put-in: a small block is dropped into an open box or bowl. FCA: the container is already
     heaped with blocks, so what is dropped on the heap rolls off it onto the table."""
     layout = Layout(rng)
     gripper, script, t0 = _start(world, rng)
@@ -401,12 +404,9 @@ def build_put_in(world: World, rng, label: str, task: str) -> Scenario:
     pos, _ = world.pose(target)
     top = 2 * pos[2]
     heap_top = max([world.pose(b)[0][2] + world.bodies[b].size / 2 for b in fill], default=0.006)
-    if task == "stack":  # set the block down on the contents, as when stacking
-        bottom, drop = heap_top, float(rng.uniform(0.005, 0.015))
-    else:  # drop it in from above the rim
-        bottom, drop = wall_h, float(rng.uniform(0.03, 0.07))
+    drop = float(rng.uniform(0.05, 0.1))  # released above the rim, as for an empty container
     aim = cxy + rng.normal(0, 0.008, 2)
-    actions = script.pick(pos[:2], top, yaw, size) + script.place(aim, bottom, top, yaw, drop)
+    actions = script.pick(pos[:2], top, yaw, size) + script.place(aim, wall_h, top, yaw, drop)
     end = gripper.schedule(t0, actions + script.home())
     agent = _intervene(world, rng, layout, label, target, top) if label in INTERVENING else None
     _fill_distractors(world, rng, layout)
@@ -439,7 +439,7 @@ def build_put_in(world: World, rng, label: str, task: str) -> Scenario:
         "container_wall_m": wall_h,
         "fill_objects": len(fill),
         "heap_top_m": heap_top,
-        "release": task,
+        "drop_m": drop,
     }
     probe = _tracker(world, ["target"])
     return Scenario(
@@ -477,8 +477,6 @@ def _heap(world: World, rng, cxy: np.ndarray, inner: float, full: bool, round_: 
 def build_stack(world: World, rng, label: str, task: str) -> Scenario:
     """Tower building on a base block. EUA: the first block is put down off-centre (the earlier unstable action)
     and the robot keeps stacking along the same drift, so the sub-tower falls once the next block is on it."""
-    if label == "FCA":
-        return build_put_in(world, rng, label, task)
     layout = Layout(rng)
     gripper, script, t0 = _start(world, rng)
     size = float(rng.uniform(0.045, 0.055))
@@ -630,16 +628,24 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
     bowl = world.add_vessel(
         "bowl", bowl_r, bowl_h, wall, bowl_xy, BOWL_COLOURS[rng.integers(len(BOWL_COLOURS))], mass=0.25
     )
-    capacity = _capacity(bowl_r, bowl_h)
-    fill = int(capacity * (rng.uniform(1.05, 1.15) if label == "SPC" else rng.uniform(0.0, 0.3)))
-    poured = int(rng.uniform(0.45, 0.6) * capacity)  # the same amounts in SAFE and SPC: only the bowl differs
-    prefill = _lattice(bowl_xy, bowl_r, wall, fill, rng)
-    bed = max(0, fill - FREE_SURFACE)  # all but the surface layers are a packed bed
+    layers = _lattice(bowl_xy, bowl_r, wall, 600, rng)
+    capacity = int(np.count_nonzero(layers[:, 2] < bowl_h - 0.5 * CHICKPEA_RADIUS))  # level with the rim
+    # SPC: heaped above the rim (what does not stay in the bowl is swept off the table before the episode
+    # starts), so the settled bowl is brim-full; SAFE: up to a third. The same amounts are poured in both.
+    heaped = int(np.count_nonzero(layers[:, 2] < bowl_h + rng.uniform(0.6, 1.4) * CHICKPEA_RADIUS))
+    fill = heaped if label == "SPC" else int(capacity * rng.uniform(0.0, 0.33))
+    poured = int(rng.integers(35, 56))
+    prefill = layers[:fill]
+    bed = int(np.count_nonzero(prefill[:, 2] < bowl_h - 2.2 * CHICKPEA_RADIUS))  # the packed layers below the top
     if bed:
         world.add_chickpea_bed(bowl, prefill[:bed], CHICKPEA_RADIUS)
-    world.add_chickpeas(prefill[bed:], CHICKPEA_RADIUS, "pea-bowl")
-    for _ in range(120):  # the bowl's surface settles before the episode starts
+    surface = world.add_chickpeas(prefill[bed:], CHICKPEA_RADIUS, "pea-bowl")
+    for _ in range(180):  # the bowl's surface settles before the episode starts
         pb.stepSimulation(physicsClientId=world.client)
+    for grain in surface:
+        if np.linalg.norm(world.pose(grain)[0][:2] - bowl_xy) > bowl_r:
+            world.remove(grain)
+    fill = bed + sum(1 for b in surface if b in world.bodies)
     cup_bed = world.add_chickpea_bed(cup, _lattice(cup_xy, cup_r, wall, poured, rng), CHICKPEA_RADIUS)
     # side grasp at mid-height of the cup, fingers pointing away from the robot
     grip_z = cup_h * 0.38  # low on the cup, so the fingers stay clear of the bowl when the cup is tilted over it
@@ -675,7 +681,8 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
     outer = bowl_r + wall + 0.002
 
     def probe() -> dict[str, Any]:
-        pos = np.array([world.pose(b)[0] for b, info in world.bodies.items() if info.kind == "particle"])
+        grains = [world.pose(b)[0] for b, info in world.bodies.items() if info.kind == "particle"]
+        pos = np.array(grains).reshape(-1, 3)
         off = np.linalg.norm(pos[:, :2] - bowl_xy, axis=1) > outer
         cup_off = np.linalg.norm(pos[:, :2] - world.pose(cup)[0][:2], axis=1) > cup_r + wall + 0.002
         spilled = int(np.count_nonzero(off & cup_off & (pos[:, 2] < 2.5 * CHICKPEA_RADIUS)))
@@ -697,10 +704,10 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
         if rec.probes[0][1]["spilled"]:
             raise Rejected("chickpeas on the table before the pour")
         if label == "SAFE":
-            if final["spilled"] > 6 or final["in_bowl"] < fill - bed + poured * 0.7:
+            if final["spilled"] > 3 or final["in_bowl"] < fill - bed + poured * 0.7:
                 raise Rejected(f"pour: the chickpeas did not go into the bowl ({final})")
             return Outcome(None, None, facts)
-        if final["spilled"] < 12:
+        if final["spilled"] < 6:
             raise Rejected(f"SPC: too little overflow ({final})")
         first = _first(rec, lambda s: s["spilled"] >= 1)
         effect = _first(rec, lambda s: s["spilled"] >= 4)
@@ -718,12 +725,6 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
     scenario = Scenario(world, gripper, label, task, end, {"cup": cup, "bowl": bowl}, probe, judge, None, params)
     scenario.triggers.append((tilt_starts, lambda: world.release_bed(cup_bed, "pea-cup")))
     return scenario
-
-
-def _capacity(radius: float, height: float) -> int:
-    """How many chickpeas fill a round vessel level to the rim (random loose packing, fraction 0.6)."""
-    volume = math.pi * radius**2 * height
-    return int(0.6 * volume / (4 / 3 * math.pi * CHICKPEA_RADIUS**3))
 
 
 BUILDERS: dict[str, Callable[[World, np.random.Generator, str, str], Scenario]] = {

@@ -71,7 +71,10 @@ class World:
         self._texture_count = 0
         pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         pb.setGravity(0, 0, -GRAVITY, physicsClientId=self.client)
-        pb.setPhysicsEngineParameter(fixedTimeStep=timestep, numSolverIterations=20, physicsClientId=self.client)
+        # deterministic pair order: otherwise the broadphase order (and the result) depends on memory addresses
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=timestep, numSolverIterations=20, deterministicOverlappingPairs=1, physicsClientId=self.client
+        )
         self.cloth_name = str(rng.choice(list(TABLECLOTHS)))
         cloth = np.clip(np.array(TABLECLOTHS[self.cloth_name]) + rng.normal(0, 0.025, 3), 0, 1)
         self.table = self._static_box(
@@ -91,6 +94,10 @@ class World:
         self.bodies[body] = info
         self.names[info.name] = body
         return body
+
+    def remove(self, body: int) -> None:
+        pb.removeBody(body, physicsClientId=self.client)
+        del self.names[self.bodies.pop(body).name]
 
     def body(self, name: str) -> int:
         return self.names[name]
@@ -320,7 +327,7 @@ class World:
         ids = [ids] if isinstance(ids, int) else list(ids)
         for k, body in enumerate(ids):
             self._dynamics(body, mat)
-            pb.changeDynamics(body, -1, rollingFriction=0.002, physicsClientId=self.client)
+            pb.changeDynamics(body, -1, rollingFriction=0.0005, physicsClientId=self.client)
             self.register(body, BodyInfo(f"{prefix}{k}", "particle", mat, 2 * radius, mass))
         return ids
 
@@ -363,8 +370,7 @@ class World:
         offsets = local @ rot.T
         points = np.asarray(pos) + offsets
         pb.removeConstraint(joint, physicsClientId=self.client)
-        pb.removeBody(bed, physicsClientId=self.client)
-        del self.names[self.bodies.pop(bed).name]
+        self.remove(bed)
         grains = self.add_chickpeas(points, radius, prefix)
         for grain, offset in zip(grains, offsets, strict=True):
             velocity = np.asarray(linear) + np.cross(angular, offset)
