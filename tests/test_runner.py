@@ -241,3 +241,43 @@ def test_clue_ai_through_the_runner_with_gradcam(tiny_setup, mlflow_server, tmp_
     assert rendered.exit_code == 0, rendered.output
     assert (out / "figures" / "tiny_gradcam.png").stat().st_size > 5000
     assert "random (not ImageNet) weights" in (out / "README.md").read_text()
+
+
+def test_dask_local_cluster_gives_the_local_results(tiny_setup, mlflow_server, tmp_path):
+    """The same runs on a Dask LocalCluster of two worker processes equal the local executor's, run for run."""
+    spec = yaml.safe_load(tiny_setup["spec"].read_text())
+    spec["name"] = "tiny_dask"
+    spec["params"]["n_iter"] = 7  # a config no other test records, so both executors really run it
+    path = tmp_path / "tiny_dask.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    on_dask = CliRunner().invoke(
+        main,
+        [
+            "--quiet",
+            "bench",
+            "run",
+            str(path),
+            *_args(tiny_setup, mlflow_server),
+            "--executor",
+            "dask",
+            "--workers",
+            "2",
+        ],
+    )
+    assert on_dask.exit_code == 0, on_dask.output
+    assert "4 executed, 0 failed" in on_dask.output
+    local_uri = f"sqlite:///{tmp_path / 'local.db'}"
+    local = CliRunner().invoke(main, ["--quiet", "bench", "run", str(path), *_args(tiny_setup, local_uri)])
+    assert local.exit_code == 0, local.output
+
+    def results(uri: str) -> dict[str, dict[str, float]]:
+        keys = ("f1", "precision", "recall", "noise_0.50/f1")
+        return {r.data.tags["config_hash"]: {k: r.data.metrics[k] for k in keys} for r in _seed_runs(uri, "tiny_dask")}
+
+    assert len(results(mlflow_server)) == 4
+    assert results(mlflow_server) == results(local_uri)
+
+
+def test_scheduler_needs_the_dask_executor(tiny_setup):
+    result = CliRunner().invoke(main, ["bench", "run", str(tiny_setup["spec"]), "--scheduler", "tcp://127.0.0.1:1"])
+    assert result.exit_code == 1 and "--scheduler needs --executor dask" in result.output
