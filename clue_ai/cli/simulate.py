@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from contextlib import ExitStack
 from pathlib import Path
 
 import click
@@ -31,15 +30,14 @@ def simulate(
     from clue_ai.sim import generate_dataset, parse_counts  # pybullet prints a banner on import: only here
 
     parsed = parse_counts(counts)
-    with ExitStack() as stack:
-        advance = []
+    with progress_bar("simulating episodes", None) as advance:
 
         def on_start(done: int, total: int) -> None:
-            """The bar starts once the episodes already on disk (from an interrupted run) are known."""
+            """The bar's size is known once the episodes already on disk (an interrupted run) are counted."""
             if done:
                 state().err.print(f"resuming: {done} of {total} episodes already written")
-            advance.append(stack.enter_context(progress_bar("simulating episodes", total)))
-            advance[0](done)
+            advance.set_total(total)
+            advance(done)
 
         fingerprint = generate_dataset(
             out,
@@ -51,6 +49,6 @@ def simulate(
             camera_hz=camera_hz,
             depth=depth,
             on_start=on_start,
-            progress=lambda n: advance[0](n),
+            progress=advance,
         )
     state().out.print(f"wrote {sum(parsed.values())} episodes to {out} (fingerprint {fingerprint})", markup=False)

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from clue_ai.sim.materials import MATERIALS
 from clue_ai.sim.robot import Hand, Move, Pose, Step
-from clue_ai.sim.world import BodyInfo, World
+from clue_ai.sim.world import BodyInfo, World, hold_in_place
 
 SKIN_TONES = [(0.93, 0.76, 0.64), (0.80, 0.60, 0.45), (0.55, 0.38, 0.26), (0.36, 0.24, 0.17)]
 SLEEVES = [(0.15, 0.2, 0.45), (0.3, 0.3, 0.32), (0.6, 0.1, 0.15), (0.2, 0.45, 0.3), (0.85, 0.85, 0.8)]
@@ -64,27 +64,13 @@ class ExternalAgent(Hand):
 
     def _end(self, action: Step, t: float) -> None:
         if isinstance(action, Grab):
-            hand, horn = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
-            obj, oorn = pb.getBasePositionAndOrientation(action.target, physicsClientId=self.client)
+            hand, _ = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
+            obj, _ = pb.getBasePositionAndOrientation(action.target, physicsClientId=self.client)
             distance = float(np.linalg.norm(np.subtract(hand, obj)))
             if distance > 0.15:
                 self.grabs.append({"time": t, "held": False, "distance": distance})
                 return
-            inv_pos, inv_orn = pb.invertTransform(hand, horn)
-            rel_pos, rel_orn = pb.multiplyTransforms(inv_pos, inv_orn, obj, oorn)
-            self.hold_constraint = pb.createConstraint(
-                self.body,
-                -1,
-                action.target,
-                -1,
-                pb.JOINT_FIXED,
-                [0, 0, 0],
-                rel_pos,
-                [0, 0, 0],
-                parentFrameOrientation=rel_orn,
-                physicsClientId=self.client,
-            )
-            pb.changeConstraint(self.hold_constraint, maxForce=150, physicsClientId=self.client)
+            self.hold_constraint = hold_in_place(self.client, self.body, action.target, max_force=150)
             self.held = action.target
             self.grabs.append({"time": t, "held": True, "distance": distance})
 

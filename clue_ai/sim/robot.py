@@ -19,7 +19,7 @@ import pybullet as pb
 from scipy.spatial.transform import Rotation, Slerp
 
 from clue_ai.sim.materials import MATERIALS
-from clue_ai.sim.world import BodyInfo, World
+from clue_ai.sim.world import BodyInfo, World, hold_in_place
 
 FINGER_TRAVEL = 0.045  # metres each finger opens; fully open gap ≈ 9.4 cm
 FINGER_LENGTH = 0.07
@@ -220,23 +220,7 @@ class Gripper(Hand):
             self.grasp_events.append({"time": t, "object": None})
             return
         body = max(shared, key=lambda b: left[b] + right[b])
-        palm_pos, palm_orn = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
-        obj_pos, obj_orn = pb.getBasePositionAndOrientation(body, physicsClientId=self.client)
-        inv_pos, inv_orn = pb.invertTransform(palm_pos, palm_orn)
-        rel_pos, rel_orn = pb.multiplyTransforms(inv_pos, inv_orn, obj_pos, obj_orn)
-        self.grasp_constraint = pb.createConstraint(
-            self.body,
-            -1,
-            body,
-            -1,
-            pb.JOINT_FIXED,
-            [0, 0, 0],
-            rel_pos,
-            [0, 0, 0],
-            parentFrameOrientation=rel_orn,
-            physicsClientId=self.client,
-        )
-        pb.changeConstraint(self.grasp_constraint, maxForce=200, physicsClientId=self.client)
+        self.grasp_constraint = hold_in_place(self.client, self.body, body, max_force=200)
         self.grasped = body
         self.grasp_events.append({"time": t, "object": self.world.bodies[body].name})
 

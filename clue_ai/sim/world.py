@@ -390,3 +390,17 @@ class World:
         self._dynamics(body, mat)
         mass = pb.getDynamicsInfo(body, -1, physicsClientId=self.client)[0]
         return self.register(body, BodyInfo(name, kind, mat, float(max(np.subtract(hi, lo))), mass))
+
+
+def hold_in_place(client: int, holder: int, target: int, max_force: float) -> int:
+    """A fixed constraint that keeps ``target`` where it is relative to ``holder`` (a grasp); returns its id."""
+    holder_pos, holder_orn = pb.getBasePositionAndOrientation(holder, physicsClientId=client)
+    target_pos, target_orn = pb.getBasePositionAndOrientation(target, physicsClientId=client)
+    inv_pos, inv_orn = pb.invertTransform(holder_pos, holder_orn)
+    rel_pos, rel_orn = pb.multiplyTransforms(inv_pos, inv_orn, target_pos, target_orn)
+    constraint = pb.createConstraint(
+        holder, -1, target, -1, pb.JOINT_FIXED, [0, 0, 0], rel_pos, [0, 0, 0],
+        parentFrameOrientation=rel_orn, physicsClientId=client,
+    )  # fmt: skip
+    pb.changeConstraint(constraint, maxForce=max_force, physicsClientId=client)
+    return constraint
