@@ -144,3 +144,20 @@ def make_scene_episode(label: str, seed: int, episode_id: str | None = None) -> 
 def make_scene_dataset(per_class: int, seed: int = 0) -> list[Episode]:
     """``per_class`` episodes of every class (seeds ``seed .. seed + per_class - 1``)."""
     return [make_scene_episode(label, seed + k) for label in CLASSES for k in range(per_class)]
+
+
+def check_learns_deterministically(name: str, params: dict, train: list[Episode], test: list[Episode], ctx,
+                                   min_accuracy: float) -> np.ndarray:  # fmt: skip
+    """Fit method ``name`` twice: valid probabilities, identical runs, test accuracy of at least ``min_accuracy``."""
+    from clue_ai.methods import make_method
+
+    first, second = make_method(name, params), make_method(name, params)
+    first.fit(train, ctx)
+    second.fit(train, ctx)
+    proba = first.predict_proba(test, ctx)
+    assert proba.shape == (len(test), len(CLASSES))
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0)
+    np.testing.assert_array_equal(proba, second.predict_proba(test, ctx))
+    accuracy = np.mean([p == e.label for p, e in zip(first.predict(test, ctx), test, strict=True)])
+    assert accuracy >= min_accuracy, f"accuracy {accuracy:.2f} (chance {1 / len(CLASSES):.2f})"
+    return proba

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from synthetic_scenes import CLASSES, make_scene_dataset
+from synthetic_scenes import CLASSES, check_learns_deterministically, make_scene_dataset
 
 from baselines.ipca_hmm import ClassHMMs, combine, softmax
 from clue_ai.errors import ConfigError
@@ -75,15 +75,7 @@ def test_softmax_and_weighted_average():
 
 def test_fits_synthetic_scenes_above_chance_and_is_deterministic(scenes, ctx):
     train, test = scenes
-    first, second = make_method("ipca-hmm", HMM_ONLY), make_method("ipca-hmm", HMM_ONLY)
-    first.fit(train, ctx)
-    second.fit(train, ctx)
-    proba = first.predict_proba(test, ctx)
-    assert proba.shape == (len(test), len(CLASSES))
-    np.testing.assert_allclose(proba.sum(axis=1), 1.0)
-    np.testing.assert_array_equal(proba, second.predict_proba(test, ctx))
-    accuracy = np.mean([p == e.label for p, e in zip(first.predict(test, ctx), test, strict=True)])
-    assert accuracy >= 0.35, f"accuracy {accuracy:.2f} (chance {1 / len(CLASSES):.2f})"
+    check_learns_deterministically("ipca-hmm", HMM_ONLY, train, test, ctx, min_accuracy=0.35)
 
 
 def test_pixel_noise_changes_what_the_hmms_see(scenes, ctx):

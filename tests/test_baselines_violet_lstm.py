@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from synthetic_scenes import CLASSES, make_scene_dataset, make_scene_episode
+from synthetic_scenes import CLASSES, check_learns_deterministically, make_scene_dataset, make_scene_episode
 
 from baselines.scene import SYMBOLS
 from baselines.violet_lstm import audio_steps, gripper_steps, step_times
@@ -78,15 +78,7 @@ def test_pixel_noise_reaches_the_scene_parser(ctx):
 
 def test_learns_synthetic_scenes_above_chance_and_is_deterministic(scenes, ctx):
     train, test = scenes
-    first, second = make_method("violet-lstm", FAST), make_method("violet-lstm", FAST)
-    first.fit(train, ctx)
-    second.fit(train, ctx)
-    proba = first.predict_proba(test, ctx)
-    assert proba.shape == (len(test), len(CLASSES))
-    np.testing.assert_allclose(proba.sum(axis=1), 1.0)
-    np.testing.assert_array_equal(proba, second.predict_proba(test, ctx))
-    accuracy = np.mean([p == e.label for p, e in zip(first.predict(test, ctx), test, strict=True)])
-    assert accuracy >= 0.6, f"accuracy {accuracy:.2f} (chance {1 / len(CLASSES):.2f})"
+    proba = check_learns_deterministically("violet-lstm", FAST, train, test, ctx, min_accuracy=0.6)
     other_seed = make_method("violet-lstm", FAST)
     other_seed.fit(train, dataclasses.replace(ctx, seed=1))
     assert not np.array_equal(other_seed.predict_proba(test, ctx), proba)
