@@ -281,3 +281,31 @@ def test_dask_local_cluster_gives_the_local_results(tiny_setup, mlflow_server, t
 def test_scheduler_needs_the_dask_executor(tiny_setup):
     result = CliRunner().invoke(main, ["bench", "run", str(tiny_setup["spec"]), "--scheduler", "tcp://127.0.0.1:1"])
     assert result.exit_code == 1 and "--scheduler needs --executor dask" in result.output
+
+
+def test_reproduce_runs_suite_specs_and_writes_the_report(tiny_setup, mlflow_server, tmp_path):
+    """The main job's path (`clue-ai reproduce`) at a tiny size: suite specs, a small profile, the report."""
+    profile = {
+        "seeds": 1,
+        "params": {
+            "clue-ai": {"backbone": "alexnet", "pretrained": "random", "epochs": 1, "hidden": 16, "fusion_hidden": 8},
+            "violet-lstm": {"epochs": 2},
+            "ipca-hmm": {"audio_weight": 0.0, "n_iter": 3},
+        },
+        "datasets": {"default": {"path": "tiny"}},
+    }
+    (tmp_path / "tiny_profile.yaml").write_text(yaml.safe_dump(profile))
+    out = tmp_path / "reports"
+    args = ["--quiet", "reproduce", "--only", "comparative", "--out", str(out)]
+    args += _args(tiny_setup, mlflow_server)
+    args[args.index("--profile") + 1] = str(tmp_path / "tiny_profile.yaml")
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    assert "4 runs planned" in result.output and f"report: {out / 'README.md'}" in result.output
+    table = (out / "tables" / "comparative.md").read_text()
+    for label in ("HMM", "Violet-LSTM", "CLUE-AI w/ RNN", "CLUE-AI w/ LSTM"):
+        assert label in table
+    assert "94.34 ± 2.26" in table  # the paper's value printed beside ours
+    assert "Comparative performance analysis" in (out / "README.md").read_text()
+    unknown = CliRunner().invoke(main, ["reproduce", "--only", "nope"])
+    assert unknown.exit_code == 1 and "unknown spec(s) ['nope']" in unknown.output
