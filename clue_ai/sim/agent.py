@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from clue_ai.sim.materials import MATERIALS
 from clue_ai.sim.robot import Hand, Move, Pose, Step
-from clue_ai.sim.world import BodyInfo, World, hold_in_place
+from clue_ai.sim.world import BodyInfo, World, compound_collision, hold_in_place
 
 SKIN_TONES = [(0.93, 0.76, 0.64), (0.80, 0.60, 0.45), (0.55, 0.38, 0.26), (0.36, 0.24, 0.17)]
 SLEEVES = [(0.15, 0.2, 0.45), (0.3, 0.3, 0.32), (0.6, 0.1, 0.15), (0.2, 0.45, 0.3), (0.85, 0.85, 0.8)]
@@ -91,15 +91,7 @@ def _build_hand(world: World, skin: tuple, sleeve: tuple) -> int:
     tilt = pb.getQuaternionFromEuler((0, np.radians(70), 0))  # forearm rises away from the hand
     orientations = [list(tilt) if p[0] == pb.GEOM_CYLINDER else [0, 0, 0, 1] for p in parts]
     positions = [list(p[2]) for p in parts]
-    col = pb.createCollisionShapeArray(
-        shapeTypes=types,
-        halfExtents=halves,
-        radii=radii,
-        lengths=lengths,
-        collisionFramePositions=positions,
-        collisionFrameOrientations=orientations,
-        physicsClientId=c,
-    )
+    col = compound_collision(c, types, halves, radii, lengths, positions, orientations)
     # one visual per part so skin and sleeve get their own colours: the extra ones ride on massless fixed links
     visuals = [
         pb.createVisualShape(

@@ -282,15 +282,7 @@ class World:
         return self.register(body, BodyInfo(name, "container", mat, 2 * max(hx, hy, height / 2), mass))
 
     def _compound(self, types, halves, radii, lengths, positions, orientations, rgb, mat, xy, mass, height, yaw=0.0):
-        col = pb.createCollisionShapeArray(
-            shapeTypes=types,
-            halfExtents=halves,
-            radii=radii,
-            lengths=lengths,
-            collisionFramePositions=positions,
-            collisionFrameOrientations=orientations,
-            physicsClientId=self.client,
-        )
+        col = compound_collision(self.client, types, halves, radii, lengths, positions, orientations)
         vis = pb.createVisualShapeArray(
             shapeTypes=types,
             halfExtents=halves,
@@ -404,3 +396,16 @@ def hold_in_place(client: int, holder: int, target: int, max_force: float) -> in
     )  # fmt: skip
     pb.changeConstraint(constraint, maxForce=max_force, physicsClientId=client)
     return constraint
+
+
+def compound_collision(client: int, types, halves, radii, lengths, positions, orientations) -> int:
+    """One collision shape made of boxes and cylinders (pybullet's parallel-list form); returns its id."""
+    return pb.createCollisionShapeArray(
+        shapeTypes=types,
+        halfExtents=halves,
+        radii=radii,
+        lengths=lengths,
+        collisionFramePositions=positions,
+        collisionFrameOrientations=orientations,
+        physicsClientId=client,
+    )
