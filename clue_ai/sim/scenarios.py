@@ -55,6 +55,10 @@ TASKS: dict[str, list[str]] = {
 WORKSPACE = ((-0.16, 0.30), (-0.30, 0.30))  # x, y ranges of the table area the head camera sees well
 HOME = np.array([-0.28, -0.3, 0.18])  # the arm's rest pose, low at the robot's right
 CHICKPEA_RADIUS = 0.006
+CHICKPEA_PITCH = 2 * CHICKPEA_RADIUS + 0.0008  # grain spacing within a layer of a pre-filled vessel
+LAYER_SPACING = 0.82 * CHICKPEA_PITCH  # height between those layers (they settle a little lower)
+SAFE_MAX_SPILL = 3  # chickpeas a successful pour may drop on the table
+SPC_MIN_SPILL = 6  # chickpeas an overflow must put on the table
 INTERVENING = ("LOC", "DIS")
 
 
@@ -83,7 +87,8 @@ class Scenario:
     judge: Callable[[Recording], Outcome]
     agent: ExternalAgent | None = None
     params: dict[str, Any] = field(default_factory=dict)
-    triggers: list[tuple[float, Callable[[], object]]] = field(default_factory=list)  # (time, change of the world)
+    # (time, a change of the world, or an early verdict that raises Rejected once the outcome is decided)
+    triggers: list[tuple[float, Callable[[], object]]] = field(default_factory=list)
     objects: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
@@ -219,7 +224,7 @@ def _fill_distractors(world: World, rng, layout: Layout) -> None:
 
 def _lattice(centre: np.ndarray, radius: float, bottom: float, count: int, rng) -> np.ndarray:
     """Chickpea start positions in loose hexagonal layers inside a round vessel (settle in a few steps)."""
-    pitch = 2 * CHICKPEA_RADIUS + 0.0008
+    pitch = CHICKPEA_PITCH
     points = []
     z = bottom + CHICKPEA_RADIUS + 0.001
     layer = 0
@@ -231,7 +236,7 @@ def _lattice(centre: np.ndarray, radius: float, bottom: float, count: int, rng) 
                 y = j * pitch * math.sqrt(3) / 2 + offset
                 if math.hypot(x, y) <= radius - CHICKPEA_RADIUS - 0.0005:
                     points.append([centre[0] + x, centre[1] + y, z])
-        z += pitch * 0.82
+        z += LAYER_SPACING
         layer += 1
     points = np.array(points[:count])
     return points + np.c_[rng.uniform(-3e-4, 3e-4, (len(points), 2)), np.zeros(len(points))]
@@ -629,10 +634,13 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
         "bowl", bowl_r, bowl_h, wall, bowl_xy, BOWL_COLOURS[rng.integers(len(BOWL_COLOURS))], mass=0.25
     )
     layers = _lattice(bowl_xy, bowl_r, wall, 600, rng)
-    capacity = int(np.count_nonzero(layers[:, 2] < bowl_h - 0.5 * CHICKPEA_RADIUS))  # level with the rim
-    # SPC: heaped above the rim (what does not stay in the bowl is swept off the table before the episode
-    # starts), so the settled bowl is brim-full; SAFE: up to a third. The same amounts are poured in both.
-    heaped = int(np.count_nonzero(layers[:, 2] < bowl_h + rng.uniform(0.6, 1.4) * CHICKPEA_RADIUS))
+    rim = bowl_h - 0.5 * CHICKPEA_RADIUS
+    capacity = int(np.count_nonzero(layers[:, 2] < rim))  # level with the rim
+    # SPC: one to two lattice layers heaped above the rim (what does not stay in the bowl is swept off the
+    # table before the episode starts), so the settled bowl is brim-full; a band narrower than one layer
+    # sometimes added nothing above the rim, and such pours never overflowed. SAFE: up to a third full.
+    # The same amounts are poured in both.
+    heaped = int(np.count_nonzero(layers[:, 2] < rim + rng.uniform(1.0, 1.8) * LAYER_SPACING))
     fill = heaped if label == "SPC" else int(capacity * rng.uniform(0.0, 0.33))
     poured = int(rng.integers(35, 56))
     prefill = layers[:fill]
@@ -677,6 +685,7 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
     ]
     end = gripper.schedule(t0, actions + script.home())
     tilt_starts = next(t for t, action in gripper.plan if action.label == "pour")
+    righted = max(t + action.duration for t, action in gripper.plan if action.label == "pour")
     _fill_distractors(world, rng, layout)
     outer = bowl_r + wall + 0.002
 
@@ -704,10 +713,10 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
         if rec.probes[0][1]["spilled"]:
             raise Rejected("chickpeas on the table before the pour")
         if label == "SAFE":
-            if final["spilled"] > 3 or final["in_bowl"] < fill - bed + poured * 0.7:
+            if final["spilled"] > SAFE_MAX_SPILL or final["in_bowl"] < fill - bed + poured * 0.7:
                 raise Rejected(f"pour: the chickpeas did not go into the bowl ({final})")
             return Outcome(None, None, facts)
-        if final["spilled"] < 6:
+        if final["spilled"] < SPC_MIN_SPILL:
             raise Rejected(f"SPC: too little overflow ({final})")
         first = _first(rec, lambda s: s["spilled"] >= 1)
         effect = _first(rec, lambda s: s["spilled"] >= 4)
@@ -723,7 +732,18 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
         "bowl_height_m": bowl_h,
     }
     scenario = Scenario(world, gripper, label, task, end, {"cup": cup, "bowl": bowl}, probe, judge, None, params)
+    def early_verdict() -> None:
+        """Once the cup is upright again the spill is settled (equal to the final count in 23 of 24 measured
+        pours), so an attempt whose spill already contradicts its label ends here instead of being recorded
+        to the end and rejected by the judge."""
+        spilled = probe()["spilled"]
+        if label == "SAFE" and spilled > SAFE_MAX_SPILL:
+            raise Rejected(f"pour: {spilled} chickpeas spilled by the end of the pour")
+        if label == "SPC" and spilled < SPC_MIN_SPILL:
+            raise Rejected(f"SPC: too little overflow ({spilled} chickpeas spilled by the end of the pour)")
+
     scenario.triggers.append((tilt_starts, lambda: world.release_bed(cup_bed, "pea-cup")))
+    scenario.triggers.append((righted + 0.5, early_verdict))
     return scenario
 
 
