@@ -732,6 +732,7 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
         "bowl_height_m": bowl_h,
     }
     scenario = Scenario(world, gripper, label, task, end, {"cup": cup, "bowl": bowl}, probe, judge, None, params)
+
     def early_verdict() -> None:
         """Once the cup is upright again the spill is settled (equal to the final count in 23 of 24 measured
         pours), so an attempt whose spill already contradicts its label ends here instead of being recorded
