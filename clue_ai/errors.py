@@ -14,6 +14,10 @@ class ConfigError(ClueAIError):
     """A configuration value, parameter or command-line option is invalid."""
 
 
+class SimulationError(ClueAIError):
+    """The simulator could not produce an episode of the requested class from its seed."""
+
+
 @dataclass(frozen=True)
 class Problem:
     """One thing wrong with a dataset: where it is (episode, file, field) and what it is."""

@@ -16,8 +16,10 @@ from click.testing import CliRunner
 
 from clue_ai.cli import main
 from clue_ai.data import Dataset
-from clue_ai.errors import ConfigError
+from clue_ai.errors import ConfigError, SimulationError
 from clue_ai.sim import CLASSES, SimConfig, generate_dataset, parse_counts, plan, simulate_episode
+from clue_ai.sim.robot import min_jerk
+from clue_ai.sim.scenarios import Rejected
 
 SMALL = {"width": 160, "height": 120}
 GRASP_TASKS = ("pick-place", "put-in", "stack")
@@ -222,3 +224,40 @@ def test_meta_records_scene_parameters(sim_dataset: Dataset) -> None:
     assert {"scene", "physics", "robot", "outcome", "seed"} <= set(meta)
     assert meta["scene"]["tablecloth"] in ("light-grey", "white", "teal")
     assert meta["scene"]["objects_at_t0"] == len(meta["scene"]["objects"]) >= 6
+
+
+def test_an_episode_the_physics_cannot_produce_is_a_clear_error_and_the_others_are_kept(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import clue_ai.sim.episode as episode_module
+
+    def never(*_args, **_kwargs):
+        raise Rejected("the physics never obliges in this test")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(episode_module, "build", never)
+        patch.setattr(episode_module, "MAX_ATTEMPTS", 3)
+        with pytest.raises(SimulationError, match=r"episode ep7 \(OTA, push, seed 5\): none of 3 attempts"):
+            simulate_episode("OTA", 5, "ep7", "push", SimConfig(**SMALL))
+
+    real = episode_module.simulate_episode
+
+    def fail_ota(label: str, *args, **kwargs):
+        if label == "OTA":
+            raise SimulationError(f"{label} cannot be produced here")
+        return real(label, *args, **kwargs)
+
+    monkeypatch.setattr("clue_ai.sim.generate.simulate_episode", fail_ota)
+    out = tmp_path / "ds"
+    with pytest.raises(SimulationError, match="1 of 2 episodes could not be simulated") as raised:
+        generate_dataset(out, counts={"OTA": 1, "LOC": 1}, seed=2, workers=1, **SMALL)
+    assert "OTA cannot be produced here" in str(raised.value)
+    written = [p for p in out.iterdir() if p.is_dir()]
+    assert [Dataset.open(out).meta(p.name).label for p in written] == ["LOC"]
+
+
+def test_min_jerk_progress_stays_within_the_unit_interval() -> None:
+    s = np.linspace(0.99, 1.01, 20001)
+    progress = np.array([min_jerk(float(x)) for x in s])
+    assert progress.max() == 1.0 and progress.min() > 0.99
+    assert np.all(np.diff(progress) > -1e-12)  # non-decreasing up to rounding

@@ -12,14 +12,14 @@ import numpy as np
 
 from clue_ai import __version__
 from clue_ai.data import Episode
-from clue_ai.errors import ConfigError
+from clue_ai.errors import ConfigError, SimulationError
 from clue_ai.sim.audio import SAMPLE_RATE, synthesise
 from clue_ai.sim.camera import HeadCamera
 from clue_ai.sim.scenarios import CLASSES, TASKS, Rejected, build
 from clue_ai.sim.sensors import Recorder
 from clue_ai.sim.world import World
 
-MAX_ATTEMPTS = 12
+MAX_ATTEMPTS = 30  # FCA and SPC accept 40-60 % of attempts; 30 leave a failure odds below 1e-6 per episode
 
 
 @dataclass(frozen=True)
@@ -62,7 +62,11 @@ def simulate_episode(
             return _attempt(label, chosen, rng, episode_id, config, seed, attempt, rejections)
         except Rejected as why:
             rejections.append(str(why))
-    raise RuntimeError(f"{label}/{task}: no attempt of seed {seed} produced the intended outcome: {rejections}")
+    raise SimulationError(
+        f"episode {episode_id} ({label}, {task or 'any task'}, seed {seed}): none of {MAX_ATTEMPTS} attempts "
+        f"produced the intended outcome (the last: {rejections[-1]}); the seed decides every attempt, so choose "
+        "another one"
+    )
 
 
 def _attempt(label, task, rng, episode_id, config: SimConfig, seed, attempt, rejections) -> Episode:

@@ -21,7 +21,7 @@ import yaml
 from clue_ai import __version__
 from clue_ai.data import DatasetWriter
 from clue_ai.data.native import DATASET_FILE
-from clue_ai.errors import ConfigError
+from clue_ai.errors import ConfigError, SimulationError
 from clue_ai.sim.episode import SimConfig, simulate_episode
 from clue_ai.sim.scenarios import CLASSES, TASKS
 
@@ -177,17 +177,23 @@ def generate_dataset(
     todo = [job for job in jobs if job.id not in done]
     if on_start:
         on_start(len(jobs) - len(todo), len(jobs))
+    failures: list[str] = []
     if workers == 1 or len(todo) <= 1:
         for job in todo:
-            _simulate_and_write(job, config, writer)
-            if progress:
-                progress(1)
+            _collect_one(lambda job=job: _simulate_and_write(job, config, writer), failures, progress)
     else:
-        _run_pool(todo, config, writer, workers, progress)
+        _run_pool(todo, config, writer, workers, progress, failures)
+    if failures:
+        raise SimulationError(
+            f"{len(failures)} of {len(todo)} episodes could not be simulated; the {len(todo) - len(failures)} "
+            f"others are written to {out} (not yet fingerprinted):\n" + "\n".join(failures)
+        )
     return writer.finalize()
 
 
-def _run_pool(jobs: list[Job], config: SimConfig, writer: DatasetWriter, workers: int, progress) -> None:
+def _run_pool(
+    jobs: list[Job], config: SimConfig, writer: DatasetWriter, workers: int, progress, failures: list[str]
+) -> None:
     """Run jobs on ``workers`` processes (each with its own pybullet client), keeping at most 2×workers queued."""
     context = multiprocessing.get_context("spawn")
     pending: set[Future] = set()
@@ -198,17 +204,23 @@ def _run_pool(jobs: list[Job], config: SimConfig, writer: DatasetWriter, workers
                 pending.add(pool.submit(_simulate_and_write, job, config, writer))
                 if len(pending) >= 2 * workers:
                     finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    _collect(finished, progress)
+                    for future in finished:
+                        _collect_one(future.result, failures, progress)
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                _collect(finished, progress)
+                for future in finished:
+                    _collect_one(future.result, failures, progress)
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
 
 
-def _collect(finished: set[Future], progress) -> None:
-    for future in finished:
-        future.result()  # re-raises a worker's error here
-        if progress:
-            progress(1)
+def _collect_one(result: Callable[[], str], failures: list[str], progress) -> None:
+    """Wait for one episode; an episode the simulator cannot produce is listed and the others go on."""
+    try:
+        result()  # a worker's error is re-raised here
+    except SimulationError as error:
+        failures.append(str(error))
+        return
+    if progress:
+        progress(1)

@@ -39,8 +39,10 @@ def palm_height(top: float, bottom: float = 0.0) -> float:
 
 
 def min_jerk(s: float) -> float:
+    """Progress along a minimum-jerk path at normalised time ``s``, in [0, 1] (clamped: rounding can give
+    1 + 1e-16 near the end, which interpolators reject)."""
     s = min(max(s, 0.0), 1.0)
-    return s**3 * (10 - 15 * s + 6 * s**2)
+    return min(s**3 * (10 - 15 * s + 6 * s**2), 1.0)
 
 
 @dataclass
