@@ -7,6 +7,10 @@ import nox
 nox.options.sessions = ["lint", "tests"]
 nox.options.reuse_existing_virtualenvs = True
 
+# glibc: serve large allocations from the heap and keep them, rather than a fresh mmap per allocation whose
+# pages fault in on first touch; CLUE-AI training allocates a 200 MB gradient each step (docs/model.md)
+ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 << 30)}
+
 
 @nox.session
 def tests(session: nox.Session) -> None:
@@ -27,14 +31,14 @@ def lint(session: nox.Session) -> None:
 def demo(session: nox.Session) -> None:
     """The main job: simulate the default dataset if absent, reproduce every table and figure (quick profile)."""
     session.install("-e", ".")
-    session.run("clue-ai", "reproduce", "--profile", "quick", *session.posargs)
+    session.run("clue-ai", "reproduce", "--profile", "quick", *session.posargs, env=ALLOCATOR_ENV)
 
 
 @nox.session
 def reproduce(session: nox.Session) -> None:
     """The full reproduction (``nox -s reproduce -- --profile paper``; meant for a GPU machine)."""
     session.install("-e", ".")
-    session.run("clue-ai", "reproduce", *(session.posargs or ["--profile", "paper"]))
+    session.run("clue-ai", "reproduce", *(session.posargs or ["--profile", "paper"]), env=ALLOCATOR_ENV)
 
 
 @nox.session
@@ -44,4 +48,4 @@ def perf(session: nox.Session) -> None:
     Sizes are options: ``nox -s perf -- --frames 64 --train-episodes 200`` (see ``python -m benchmark.perf -h``).
     """
     session.install("-e", ".")
-    session.run("python", "-m", "benchmark.perf", *session.posargs)
+    session.run("python", "-m", "benchmark.perf", *session.posargs)  # times both allocators itself

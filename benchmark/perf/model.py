@@ -12,13 +12,22 @@ Training FLOPs are counted by ``torch.utils.flop_counter`` over one real forward
 to the epoch. The machine is shared, so the sgemm rate is measured again right before each
 measurement and each fraction uses that neighbouring rate. Random backbone weights are used:
 speed does not depend on the values.
+
+The training epoch is also timed in a child interpreter started with glibc's ``mmap`` disabled for
+large allocations (:data:`ALLOCATOR_ENV`, read by glibc only at start-up): by default every 200 MB
+gradient of the LSTM's input weights is a fresh ``mmap`` whose pages fault in on first touch, each
+step. The ``demo`` and ``reproduce`` nox sessions run with that setting (``perf`` itself does not, so
+the in-process epoch is the default allocator's).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -141,6 +150,19 @@ def training_epoch(episodes: int, frames: int, batch: int = 16) -> dict[str, Any
     }
 
 
+ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 << 30)}  # as in noxfile.py
+
+
+def training_epoch_in_child(episodes: int, frames: int, env: dict[str, str]) -> dict[str, Any]:
+    """:func:`training_epoch` in a fresh interpreter with ``env`` added (allocator settings apply at start)."""
+    call = f"training_epoch({episodes}, {frames})"
+    code = f"import json; from benchmark.perf.model import training_epoch; print(json.dumps({call}))"
+    child = subprocess.run(
+        [sys.executable, "-c", code], env={**os.environ, **env}, capture_output=True, text=True, check=True
+    )
+    return json.loads(child.stdout.strip().splitlines()[-1])
+
+
 def store_and_identify(episodes: int, frames: int, backbone: str) -> dict[str, Any]:
     """Store throughput, repeated-run counters and the cost of ``identify`` (cold and warm)."""
     classes = ["SAFE", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA"]
@@ -221,6 +243,15 @@ def markdown(results: dict[str, Any]) -> str:
         f"**{t['fraction_of_sgemm']:.0%} of sgemm** ({t['sgemm_gflop_per_s']:.1f} GFLOP/s just before), "
         f"{t['fraction_of_best_sgemm']:.0%} of the best sgemm",
     ]
+    if "training_no_mmap" in results:
+        c = results["training_no_mmap"]
+        lines += [
+            "",
+            f"The same epoch with glibc's mmap off (`{' '.join(f'{k}={v}' for k, v in ALLOCATOR_ENV.items())}`, "
+            f"as `nox -s demo` and `reproduce` run): **{c['seconds_per_epoch']:.2f} s/epoch** = "
+            f"{c['fraction_of_sgemm']:.0%} of sgemm ({c['sgemm_gflop_per_s']:.1f} GFLOP/s just before); "
+            f"{t['seconds_per_epoch'] / c['seconds_per_epoch']:.2f}× the default allocator's speed.",
+        ]
     s = results["store"]
     lines += [
         "",
@@ -264,6 +295,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "sgemm_gflop_per_s": sgemm_gflops(),
         "backbones": [backbone_throughput(b, args.frames, args.batch) for b in args.backbones.split(",")],
         "training": training_epoch(args.train_episodes, args.train_frames),
+        "training_no_mmap": training_epoch_in_child(args.train_episodes, args.train_frames, ALLOCATOR_ENV),
         "store": store_and_identify(args.store_episodes, 4, args.store_backbone),
     }
     results["sgemm_gflop_per_s_after"] = sgemm_gflops()

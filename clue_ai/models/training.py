@@ -79,17 +79,25 @@ def standardise(net: ClueAINet, inputs: ModelInputs) -> None:
 
 @contextlib.contextmanager
 def seeded(seed: int) -> Iterator[None]:
-    """Seed torch's RNG (init, dropout) and use deterministic kernels, restoring both afterwards."""
+    """Seed torch's RNG (init, dropout) and use deterministic kernels, restoring both afterwards.
+
+    Deterministic mode would also fill every ``torch.empty`` with NaN, a guard against reading
+    uninitialised memory that the network never does; it is switched off because it doubled the
+    cost of the 200 MB gradient of the LSTM's input weights each step (docs/model.md, Performance).
+    """
     previous = torch.are_deterministic_algorithms_enabled()
+    previous_fill = torch.utils.deterministic.fill_uninitialized_memory
     os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     devices = list(range(torch.cuda.device_count()))
     with torch.random.fork_rng(devices=devices):
         torch.manual_seed(seed)
         torch.use_deterministic_algorithms(True, warn_only=True)
+        torch.utils.deterministic.fill_uninitialized_memory = False
         try:
             yield
         finally:
             torch.use_deterministic_algorithms(previous)
+            torch.utils.deterministic.fill_uninitialized_memory = previous_fill
 
 
 @dataclass(frozen=True)
