@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import nox
 
 nox.options.sessions = ["lint", "tests"]
@@ -31,7 +33,9 @@ def lint(session: nox.Session) -> None:
 def demo(session: nox.Session) -> None:
     """The main job: simulate the default dataset if absent, reproduce every table and figure (quick profile)."""
     session.install("-e", ".")
-    session.run("clue-ai", "reproduce", "--profile", "quick", *session.posargs, env=ALLOCATOR_ENV)
+    # one run per core (up to 4; each run then gets cores/workers torch threads), unless told otherwise
+    workers = [] if "--workers" in session.posargs else ["--workers", str(min(os.cpu_count() or 1, 4))]
+    session.run("clue-ai", "reproduce", "--profile", "quick", *workers, *session.posargs, env=ALLOCATOR_ENV)
 
 
 @nox.session
