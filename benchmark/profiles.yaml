@@ -8,13 +8,15 @@ paper:
     default: {path: sim-paper, simulate: {seed: 0}}  # the paper's 249 episodes
 quick:
   description: >-
-    A reduced setting for a laptop CPU: 2 seeds, 6 episodes per class, 15 epochs. With about 9
-    optimiser steps per epoch instead of the paper's 13 × 40, CLUE-AI trains at lr 1e-3 in batches
-    of 4 so that it learns at all; the paper's lr 1e-4 and batch 16 stay the defaults everywhere else.
+    A reduced setting for a laptop CPU: 2 seeds, 6 episodes per class filmed at 320×240 (the same
+    view as 640×480 — frames are centre-cropped and scaled to 224×224 either way — at a quarter of
+    the rendering cost), 15 epochs. With about 9 optimiser steps per epoch instead of the paper's
+    13 × 40, CLUE-AI trains at lr 1e-3 in batches of 4 so that it learns at all; the paper's lr 1e-4
+    and batch 16 stay the defaults everywhere else.
   seeds: 2
   params:
     clue-ai: {epochs: 15, lr: 0.001, batch_size: 4}
     violet-lstm: {epochs: 40}
     ipca-hmm: {audio_params: {epochs: 15, lr: 0.001, batch_size: 4}}
   datasets:
-    default: {path: sim-quick, simulate: {per_class: 6, seed: 0}}
+    default: {path: sim-quick, simulate: {per_class: 6, seed: 0, width: 320, height: 240}}
