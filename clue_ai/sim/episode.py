@@ -19,7 +19,7 @@ from clue_ai.sim.scenarios import CLASSES, TASKS, Rejected, build
 from clue_ai.sim.sensors import Recorder
 from clue_ai.sim.world import World
 
-MAX_ATTEMPTS = 30  # FCA and SPC accept 40-60 % of attempts; 30 leave a failure odds below 1e-6 per episode
+MAX_ATTEMPTS = 30  # FCA and SPC accept 40-60 % of attempts; 30 leave failure odds below 1e-6 per episode
 
 
 @dataclass(frozen=True)

@@ -203,16 +203,20 @@ def _run_pool(
             for job in queue:
                 pending.add(pool.submit(_simulate_and_write, job, config, writer))
                 if len(pending) >= 2 * workers:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for future in finished:
-                        _collect_one(future.result, failures, progress)
+                    pending = _collect_finished(pending, failures, progress)
             while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in finished:
-                    _collect_one(future.result, failures, progress)
+                pending = _collect_finished(pending, failures, progress)
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
+
+
+def _collect_finished(pending: set[Future], failures: list[str], progress) -> set[Future]:
+    """Wait until at least one episode finishes, collect those that did; returns the ones still running."""
+    finished, still_running = wait(pending, return_when=FIRST_COMPLETED)
+    for future in finished:
+        _collect_one(future.result, failures, progress)
+    return still_running
 
 
 def _collect_one(result: Callable[[], str], failures: list[str], progress) -> None:
