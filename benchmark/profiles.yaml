@@ -14,12 +14,15 @@ quick:
     way — at a quarter of the rendering cost), half of them tested, 3 seeds: every row of every
     table pools 3 × 35 = 105 test predictions (the paper's 10 seeds × 50 = 500). CLUE-AI trains 12
     epochs at lr 1e-3 in batches of 4 (about 9 optimiser steps an epoch instead of the paper's 13 ×
-    40 steps at 1e-4, which do not train in 12 epochs); the paper's lr 1e-4 and batch 16 stay the
-    defaults everywhere else.
+    40 steps at 1e-4, which do not train in 12 epochs), with the LSTM's input projection in bf16 where
+    the CPU has bf16 units (fp32 master weights and Adam state); the paper's lr 1e-4, batch 16 and fp32
+    stay the defaults everywhere else. The noise sweep tests every other level of the paper's
+    (p = 0, 0.2, …, 0.8): each noisy level re-extracts every test frame.
   seeds: 3
   test_size: 0.5
+  test_noise: [0.0, 0.2, 0.4, 0.6, 0.8]
   params:
-    clue-ai: {epochs: 12, lr: 0.001, batch_size: 4}
+    clue-ai: {epochs: 12, lr: 0.001, batch_size: 4, projection: auto}
     violet-lstm: {epochs: 40}
     ipca-hmm: {audio_params: {epochs: 12, lr: 0.001, batch_size: 4}}
   datasets:

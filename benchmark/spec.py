@@ -58,6 +58,14 @@ class Output(_Strict):
         return metrics
 
 
+def checked_noise_levels(levels: list[float]) -> list[float]:
+    """Test-time noise levels, distinct, in [0, 1], starting with 0 (the headline level)."""
+    bad = [p for p in levels if not 0 <= p <= 1]
+    if bad or not levels or levels[0] != 0 or len(set(levels)) != len(levels):
+        raise ValueError(f"noise levels must be distinct, in [0, 1] and start with 0 (the headline), got {levels}")
+    return levels
+
+
 class Spec(_Strict):
     name: str = Field(pattern=r"^[a-z0-9_]+$")
     order: int = 100  # position in the report (the paper's order for the suite's specs)
@@ -78,10 +86,7 @@ class Spec(_Strict):
     @field_validator("test_noise")
     @classmethod
     def _noise_levels(cls, levels: list[float]) -> list[float]:
-        bad = [p for p in levels if not 0 <= p <= 1]
-        if bad or not levels or levels[0] != 0 or len(set(levels)) != len(levels):
-            raise ValueError(f"noise levels must be distinct, in [0, 1] and start with 0 (the headline), got {levels}")
-        return levels
+        return checked_noise_levels(levels)
 
     @field_validator("variants")
     @classmethod
@@ -118,9 +123,14 @@ class Profile(_Strict):
     test_size: float | None = Field(None, gt=0, lt=1)  # replaces the specs' test fraction
     params: dict[str, dict[str, Any]] = Field(default_factory=dict)  # per method name
     datasets: dict[str, DatasetSource] = Field(default_factory=dict)
-    test_noise: list[float] | None = None
+    test_noise: list[float] | None = None  # replaces a noise sweep's levels (specs with one level keep it)
     require_pretrained: bool = False  # refuse to start when a backbone would run with random weights
     description: str = ""
+
+    @field_validator("test_noise")
+    @classmethod
+    def _noise_levels(cls, levels: list[float] | None) -> list[float] | None:
+        return None if levels is None else checked_noise_levels(levels)
 
 
 class RunConfig(BaseModel):

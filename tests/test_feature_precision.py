@@ -106,3 +106,18 @@ def test_the_lstm_input_projection_in_bf16_stays_close_and_keeps_fp32_weights():
     last16.sum().backward()
     assert bf16.weight_ih.grad.dtype == torch.float32 and bf16.weight_ih.dtype == torch.float32
     assert (out16[1, 3:] == 0).all()  # padding stays out of the recurrence
+
+
+def test_the_projection_parameter_reaches_the_network_and_the_run_identity(tmp_path, monkeypatch):
+    """``projection: auto`` resolves per device like the extraction precision, and the runs record it."""
+    train = make_scene_dataset(1, seed=0)
+    store = FeatureStore(tmp_path / "fs", device="cpu")
+    ctx = MethodContext(classes=CLASSES, features=store, preprocess=PRE, seed=0)
+    params = {"backbone": "resnet18", "pretrained": "random", "epochs": 1, "hidden": 16, "fusion_hidden": 16}
+    for units, expected in (((), "fp32"), (("amx_bf16",), "bf16")):
+        monkeypatch.setattr(backbones, "cpu_bf16_units", lambda units=units: units)
+        method = ClueAI({**params, "projection": "auto"})
+        assert method.resolved_weights(store)["projection"] == expected
+        method.fit(train, ctx)
+        assert method.network.visual.recurrent.projection == expected
+    assert ClueAI(params).resolved_weights(store)["projection"] == "fp32"  # the paper's default

@@ -45,3 +45,10 @@ def test_importing_the_cli_loads_no_heavy_library():
     code = "import clue_ai.cli, sys; print(sorted({'torch','mlflow','optuna','pybullet','librosa'} & set(sys.modules)))"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert result.stdout.strip() == "[]"
+
+
+def test_importing_the_simulator_prints_nothing():
+    """pybullet's C library prints its build time on import; clue_ai.sim keeps it off the console."""
+    code = "import clue_ai.sim.world, clue_ai.sim"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert (result.stdout, result.stderr) == ("", "")

@@ -31,7 +31,7 @@ from clue_ai.cluenet.network import ClueAINet
 from clue_ai.cluenet.training import ModelInputs, TrainConfig, predict, seeded, standardise
 from clue_ai.data.episode import MODALITIES, Episode
 from clue_ai.errors import ConfigError
-from clue_ai.features.backbones import BackboneName, BackboneSpec, Precision, weights_identity
+from clue_ai.features.backbones import BackboneName, BackboneSpec, Precision, resolve_precision, weights_identity
 from clue_ai.features.store import FeatureStore, default_cache_dir
 from clue_ai.methods.base import Explanation, Method, MethodContext
 from clue_ai.preprocess import frame_image, proprio_features, sampled_indices
@@ -53,6 +53,11 @@ class ClueAIParams(BaseModel):
     init_seed: int = Field(0, description="seed of random backbone weights")
     precision: Precision = Field(
         "auto", description="backbone extraction arithmetic: fp32, bf16, or auto (bf16 where the device is fast at it)"
+    )
+    projection: Precision = Field(
+        "fp32",
+        description="arithmetic of the LSTM's input projection: fp32, bf16 (fp32 master weights and Adam state), "
+        "or auto (bf16 where the device is fast at it)",
     )
     recurrent: Literal["lstm", "rnn"] = Field("lstm", description="recurrent layer of the visual stage")
     hidden: int = Field(512, ge=1, description="recurrent hidden size (r^v has 2x this with attention)")
@@ -102,6 +107,7 @@ class ClueAI(Method):
         self.weights: dict[str, Any] | None = None
         self.dims: dict[str, Any] = {}
         self.history: list[dict[str, float]] = []
+        self.projection_: str = "fp32"  # the input projection's resolved precision (fit resolves ``projection``)
 
     # -- inputs -------------------------------------------------------------------------------
 
@@ -180,6 +186,7 @@ class ClueAI(Method):
             if ctx.report is not None:
                 ctx.report(epoch, value)
 
+        self.projection_ = resolve_precision(p.projection, ctx.device)
         with seeded(ctx.seed), ctx.progress("training clue-ai", p.epochs) as advance:
             self.network = self._build().to(ctx.device)
             standardise(self.network, inputs)
@@ -189,7 +196,15 @@ class ClueAI(Method):
         p = self.params
         dims = {k: tuple(v) if isinstance(v, list) else v for k, v in self.dims.items()}
         return ClueAINet(
-            dims, len(self.classes_), p.hidden, p.recurrent, p.attention, p.audio_kernels, p.fusion_hidden, p.dropout
+            dims,
+            len(self.classes_),
+            p.hidden,
+            p.recurrent,
+            p.attention,
+            p.audio_kernels,
+            p.fusion_hidden,
+            p.dropout,
+            projection=self.projection_,
         )
 
     def _predict_proba(self, episodes: list[Episode], ctx: MethodContext) -> np.ndarray:
@@ -245,7 +260,9 @@ class ClueAI(Method):
             return {}
         store = features if features is not None else FeatureStore(default_cache_dir())
         spec = self.params.backbone_spec()
-        return {**store.resolve(spec).identity, "precision": store.precision(spec)}  # the features' precision too
+        # the features' precision and the input projection's are part of what decides the results
+        projection = resolve_precision(self.params.projection, store.device)
+        return {**store.resolve(spec).identity, "precision": store.precision(spec), "projection": projection}
 
     @classmethod
     def search_space(cls, trial: Any) -> dict[str, Any]:

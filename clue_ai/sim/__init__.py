@@ -3,6 +3,7 @@
 ``simulate_episode`` gives one episode in memory; ``generate_dataset`` writes a native dataset.
 """
 
+from clue_ai.sim import _quiet_import  # noqa: F401  (first: pybullet's banner stays off the console)
 from clue_ai.sim.generate import PAPER_COUNTS, generate_dataset, parse_counts, plan
 from clue_ai.sim.scenarios import CLASSES, TASKS
 from clue_ai.sim.simulate_one import SimConfig, simulate_episode
