@@ -39,6 +39,27 @@ def _fail_on_leftovers(before: set[str] | None, who: str) -> None:
         pytest.fail(f"{who} left files in the repository {REPO}: {sorted(after - before)}", pytrace=False)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def eager_trunks():
+    """Backbones run eagerly in the tests, child processes included: compiling a trunk costs seconds per
+    process and store, and ``trunk: auto`` is eager where no C++ compiler is found. The tests of the compiled
+    trunk name a real compiler again (``compiled_trunks``)."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("CXX", str(REPO / "no-c++-compiler-in-the-tests"))
+        yield
+
+
+@pytest.fixture
+def compiled_trunks(monkeypatch):
+    """A real C++ compiler for ``trunk: auto`` (skips where there is none)."""
+    import shutil
+
+    compiler = shutil.which("c++") or shutil.which("g++") or shutil.which("clang++")
+    if compiler is None:
+        pytest.skip("no C++ compiler: torch.compile cannot build a CPU trunk here")
+    monkeypatch.setenv("CXX", compiler)
+
+
 @pytest.fixture(autouse=True)
 def clean_tree():
     """Fail the test that leaves files in the repository: tests write only under their temp dirs."""

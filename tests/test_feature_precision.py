@@ -121,3 +121,33 @@ def test_the_projection_parameter_reaches_the_network_and_the_run_identity(tmp_p
         method.fit(train, ctx)
         assert method.network.visual.recurrent.projection == expected
     assert ClueAI(params).resolved_weights(store)["projection"] == "fp32"  # the paper's default
+
+
+def test_trunk_mode_resolution(monkeypatch):
+    """auto: compiled on a CPU with a C++ compiler, eager without one and on CUDA; compiled without one is refused."""
+    from clue_ai.features.backbones import resolve_trunk_mode
+
+    assert resolve_trunk_mode("auto", "cpu") == "eager"  # the tests' CXX names no compiler (conftest)
+    with pytest.raises(ConfigError, match="C\\+\\+ compiler"):
+        resolve_trunk_mode("compiled", "cpu")
+    monkeypatch.setattr(backbones, "cxx_compiler", lambda: "/usr/bin/c++")
+    assert resolve_trunk_mode("auto", "cpu") == "compiled" == resolve_trunk_mode("compiled", "cpu")
+    assert resolve_trunk_mode("auto", "cuda") == "eager" == resolve_trunk_mode("eager", "cpu")
+
+
+def test_the_compiled_trunk_keys_its_own_entries_and_does_not_depend_on_the_batch(tmp_path, compiled_trunks):
+    """Compiled features sit beside eager ones (folded batch norms change ResNet features slightly), are
+    the same whatever batch a frame is extracted in, and stay within bf16's error of the eager ones."""
+    episodes = [make_episode(f"e{i}", seed=i, n_frames=4) for i in range(3)]
+    pre = PreprocessConfig(sample_hz=1.0, max_frames=4)
+    compiled = BackboneSpec(name="resnet18", pretrained="random", precision="bf16", trunk="auto")
+    eager = compiled.model_copy(update={"trunk": "eager"})
+    store = FeatureStore(tmp_path / "fs", device="cpu", batch_size=5)
+    assert store.trunk_mode(compiled) == "compiled" and store.resolve(compiled).provenance["trunk"] == "compiled"
+    batched = store.visual(episodes, compiled, pre)  # 12 frames in batches of 5, 5, 2
+    alone = FeatureStore(tmp_path / "other", device="cpu", batch_size=1).visual(episodes[-1:], compiled, pre)
+    np.testing.assert_array_equal(alone[0], batched[-1])
+    reference = store.visual(episodes, eager, pre)
+    assert store.stats.frames_extracted == 24  # the eager features are not read from the compiled entries
+    for got, want in zip(batched, reference, strict=True):
+        assert relative_error(got, want) < 0.02

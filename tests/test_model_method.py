@@ -114,6 +114,7 @@ def test_explain_gives_attention_per_sampled_frame(fitted, store):
         "init_seed": 0,
         "torchvision": torchvision.__version__.split("+")[0],
         "precision": store.precision(method.params.backbone_spec()),  # auto, resolved on this CPU
+        "trunk": "eager",  # auto without a C++ compiler (the tests' CXX names none)
     }
 
 

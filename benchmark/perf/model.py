@@ -5,8 +5,9 @@ streaming memory bandwidth (``c = a + b`` over 3 × 200 MB). Each figure is give
 its own limit, the limits measured again right before it (the machine is shared):
 
 * **extraction**: trunk throughput (frames/s, GFLOP/s at torchvision's published FLOPs × 2) in fp32
-  and in bf16 autocast, channels-last, vs the GEMM rate of the same precision; the features' bf16
-  vs fp32 relative error on the same frames;
+  and in bf16 autocast, channels-last, eager, and in bf16 through the compiled trunk (what
+  ``trunk: auto`` runs where a C++ compiler is), vs the GEMM rate of the same precision; the
+  features' relative error vs fp32 on the same frames; the targets are read on the default row;
 * **training step** of the VGG16-LSTM at the paper's shapes vs its roofline: FLOPs (counted by
   ``torch.utils.flop_counter`` over one real forward + backward) at the fp32 GEMM rate, plus the
   bytes moved at the measured bandwidth (parameters: 4 B read forward + 4 B gradient written +
@@ -53,9 +54,11 @@ from clue_ai.features import (
     BackboneSpec,
     FeatureStore,
     build_trunk,
+    compile_trunk,
     cpu_bf16_units,
     read_entry,
     resolve_precision,
+    resolve_trunk_mode,
     resolve_weights,
     write_entry,
 )
@@ -67,44 +70,64 @@ SECTIONS = ("extraction", "training", "store", "f1", "job")
 TARGETS = {"vgg16_bf16_fraction": 0.80, "vgg16_bf16_frames_per_s": 25.0, "step_over_roofline": 1.5}
 
 
+EXTRACTION_MODES = {"fp32": ("fp32", "eager"), "bf16": ("bf16", "eager"), "bf16_compiled": ("bf16", "compiled")}
+"""What the extraction table times: (precision, trunk mode) per row."""
+
+
 def backbone_throughput(name: str, frames: int, batch: int) -> dict[str, Any]:
-    """Frames/s of the channels-last trunk in fp32 and bf16 autocast, each beside its GEMM rate."""
-    trunk = build_trunk(resolve_weights(BackboneSpec(name=name, pretrained="random"))).to(
-        memory_format=torch.channels_last
-    )
+    """Frames/s of the channels-last trunk in fp32, bf16 autocast and bf16 compiled, each beside its GEMM rate.
+
+    The compiled row (and the targets' row, ``default``: what ``trunk: auto`` runs here) is there when
+    a C++ compiler is; its compilation time is reported apart, the timing is of the compiled code.
+    """
+    spec = BackboneSpec(name=name, pretrained="random")
+    trunk = build_trunk(resolve_weights(spec)).to(memory_format=torch.channels_last)
     x = torch.randn(batch, 3, 224, 224).contiguous(memory_format=torch.channels_last)
     batches = max(1, frames // batch)
+    default_mode = resolve_trunk_mode("auto", "cpu")
     result: dict[str, Any] = {"backbone": name, "batch": batch, "frames": batches * batch}
+    result["default"] = "bf16_compiled" if default_mode == "compiled" else "bf16"
     outputs = {}
-    for precision in ("fp32", "bf16"):
+    for row, (precision, mode) in EXTRACTION_MODES.items():
+        if mode == "compiled" and default_mode != "compiled":
+            continue
+        forward = trunk
+        if mode == "compiled":
+            started = time.perf_counter()
+            forward = compile_trunk(trunk)
+            with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16):
+                forward(x)
+            result["compile_seconds"] = time.perf_counter() - started
 
-        def run(precision=precision) -> torch.Tensor:
+        def run(precision=precision, forward=forward) -> torch.Tensor:
             with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=precision == "bf16"):
                 for _ in range(batches):
-                    out = trunk(x)
+                    out = forward(x)
             return out.float()
 
         gemm = gemm_gflops(precision)
         seconds = best_time(run, repeats=2)
-        outputs[precision] = run()
+        outputs[row] = run()
         fps = batches * batch / seconds
-        result[precision] = {
+        result[row] = {
             "frames_per_s": fps,
             "gflop_per_s": fps * GFLOP_PER_FRAME[name],
             "gemm_gflop_per_s": gemm,
             "fraction_of_gemm": fps * GFLOP_PER_FRAME[name] / gemm,
         }
-    if name == "vgg16":  # the backbone with a target: where its bf16 time goes
-        from torch.profiler import profile
+        if name == "vgg16" and row == result["default"]:  # the backbone with a target: where its time goes
+            from torch.profiler import profile
 
-        with profile() as trace:
-            run("bf16")
-        result["profile_bf16"] = trace.key_averages().table(
-            sort_by="self_cpu_time_total", row_limit=8, max_name_column_width=32
-        )
-    error = torch.linalg.vector_norm(outputs["bf16"] - outputs["fp32"]) / torch.linalg.vector_norm(outputs["fp32"])
-    result["bf16_relative_error"] = float(error)
-    result["bf16_speedup"] = result["bf16"]["frames_per_s"] / result["fp32"]["frames_per_s"]
+            with profile() as trace:
+                run()
+            result["profile_default"] = trace.key_averages().table(
+                sort_by="self_cpu_time_total", row_limit=8, max_name_column_width=32
+            )
+    for row in outputs:
+        if row != "fp32":
+            error = torch.linalg.vector_norm(outputs[row] - outputs["fp32"]) / torch.linalg.vector_norm(outputs["fp32"])
+            result[row]["relative_error"] = float(error)
+            result[row]["speedup"] = result[row]["frames_per_s"] / result["fp32"]["frames_per_s"]
     return result
 
 
@@ -318,23 +341,37 @@ def markdown(results: dict[str, Any]) -> str:
         lines += [
             "## Backbone extraction (trunk, channels-last, random weights, 224×224)",
             "",
-            "| backbone | batch | precision | frames/s | GFLOP/s | GEMM rate just before | of it | bf16 speed-up | "
-            "bf16 feature error |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+            "| backbone | batch | precision | trunk | frames/s | GFLOP/s | GEMM rate of the precision just before | "
+            "of it | speed-up vs fp32 | feature error vs fp32 |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         for row in results["backbones"]:
-            for p in ("fp32", "bf16"):
-                r = row[p]
-                extra = f"{row['bf16_speedup']:.2f}× | {row['bf16_relative_error']:.2%}" if p == "bf16" else "| "
+            for mode, (precision, trunk) in EXTRACTION_MODES.items():
+                if mode not in row:
+                    continue
+                r = row[mode]
+                extra = f"{r['speedup']:.2f}× | {r['relative_error']:.2%}" if "speedup" in r else "| "
+                trunk_text = f"**{trunk}** (default)" if mode == row["default"] else trunk
                 lines.append(
-                    f"| {row['backbone']} | {row['batch']} | {p} | {r['frames_per_s']:.1f} | {r['gflop_per_s']:.0f} | "
-                    f"{r['gemm_gflop_per_s']:.0f} | {r['fraction_of_gemm']:.0%} | {extra} |"
+                    f"| {row['backbone']} | {row['batch']} | {precision} | {trunk_text} | {r['frames_per_s']:.1f} | "
+                    f"{r['gflop_per_s']:.0f} | {r['gemm_gflop_per_s']:.0f} | {r['fraction_of_gemm']:.0%} | {extra} |"
                 )
+        compiles = [
+            f"{row['backbone']} {row['compile_seconds']:.0f} s"
+            for row in results["backbones"]
+            if "compile_seconds" in row
+        ]
+        if compiles:
+            lines += ["", f"Compiling (once per process and backbone, not in the rates above): {', '.join(compiles)}."]
         lines.append("")
         for row in results["backbones"]:
-            if "profile_bf16" in row:
-                lines += [f"Where {row['backbone']}'s bf16 extraction time goes (torch.profiler, self CPU time):", ""]
-                lines += ["```", row["profile_bf16"].rstrip(), "```", ""]
+            if "profile_default" in row:
+                lines += [
+                    f"Where {row['backbone']}'s default ({row['default'].replace('_', ' ')}) extraction time goes "
+                    "(torch.profiler, self CPU time):",
+                    "",
+                ]
+                lines += ["```", row["profile_default"].rstrip(), "```", ""]
     if "training" in results:
         t = results["training"]
         roof, fp32, bf16 = t["roofline"], t["fp32"], t["bf16_projection"]
@@ -424,9 +461,12 @@ def target_lines(results: dict[str, Any]) -> list[str]:
     vgg = next((row for row in results.get("backbones", []) if row["backbone"] == "vgg16"), None)
     rows = []
     if vgg is not None:
-        bf16 = vgg["bf16"]
-        rows.append(("VGG16 bf16 extraction ≥ 80 % of the bf16 GEMM rate", f"{bf16['fraction_of_gemm']:.0%}"))
-        rows.append(("VGG16 bf16 extraction ≥ 25 frames/s", f"{bf16['frames_per_s']:.1f} frames/s"))
+        bf16 = vgg[vgg["default"]]
+        trunk = EXTRACTION_MODES[vgg["default"]][1]
+        rows.append(
+            (f"VGG16 bf16 extraction ({trunk}) ≥ 80 % of the bf16 GEMM rate", f"{bf16['fraction_of_gemm']:.0%}")
+        )
+        rows.append((f"VGG16 bf16 extraction ({trunk}) ≥ 25 frames/s", f"{bf16['frames_per_s']:.1f} frames/s"))
     if "training" in results:
         rows.append(("training step ≤ 1.5× its roofline", f"{results['training']['fp32']['over_roofline']:.2f}×"))
     lines = ["## Targets", "", "| target | this run | met |", "| --- | --- | --- |"]
@@ -453,8 +493,9 @@ def verdicts(results: dict[str, Any]) -> dict[str, bool]:
     out: dict[str, bool] = {}
     vgg = next((row for row in results.get("backbones", []) if row["backbone"] == "vgg16"), None)
     if vgg is not None:
-        out["vgg16_bf16_fraction"] = vgg["bf16"]["fraction_of_gemm"] >= TARGETS["vgg16_bf16_fraction"]
-        out["vgg16_bf16_frames_per_s"] = vgg["bf16"]["frames_per_s"] >= TARGETS["vgg16_bf16_frames_per_s"]
+        default = vgg[vgg["default"]]
+        out["vgg16_bf16_fraction"] = default["fraction_of_gemm"] >= TARGETS["vgg16_bf16_fraction"]
+        out["vgg16_bf16_frames_per_s"] = default["frames_per_s"] >= TARGETS["vgg16_bf16_frames_per_s"]
     if "training" in results:
         out["step_over_roofline"] = results["training"]["fp32"]["over_roofline"] <= TARGETS["step_over_roofline"]
     return out

@@ -36,9 +36,21 @@ class CliState:
         return Console(stderr=True, highlight=False, quiet=self.quiet)
 
 
-QUIET_LIBRARIES = ("mlflow", "alembic", "hmmlearn", "optuna", "distributed", "urllib3", "numba")
-"""Third-party loggers whose INFO and warnings (MLflow's table creation, hmmlearn's "Model is not converging")
-say nothing a user can act on: only their errors reach the console."""
+QUIET_LIBRARIES = (
+    "mlflow",
+    "alembic",
+    "hmmlearn",
+    "optuna",
+    "distributed",
+    "urllib3",
+    "numba",
+    "torch._dynamo",
+    "torch._inductor",
+    "torch.utils.cpp_extension",
+)
+"""Third-party loggers whose INFO and warnings (MLflow's table creation, hmmlearn's "Model is not converging",
+inductor's "No CUDA runtime is found" while compiling a CPU trunk) say nothing a user can act on: only their
+errors reach the console."""
 
 
 def configure_logging(quiet: bool) -> None:

@@ -31,7 +31,14 @@ from clue_ai.cluenet.network import ClueAINet
 from clue_ai.cluenet.training import ModelInputs, TrainConfig, predict, seeded, standardise
 from clue_ai.data.episode import MODALITIES, Episode
 from clue_ai.errors import ConfigError
-from clue_ai.features.backbones import BackboneName, BackboneSpec, Precision, resolve_precision, weights_identity
+from clue_ai.features.backbones import (
+    BackboneName,
+    BackboneSpec,
+    Precision,
+    TrunkMode,
+    resolve_precision,
+    weights_identity,
+)
 from clue_ai.features.store import FeatureStore, default_cache_dir
 from clue_ai.methods.base import Explanation, Method, MethodContext
 from clue_ai.preprocess import frame_image, proprio_features, sampled_indices
@@ -58,6 +65,9 @@ class ClueAIParams(BaseModel):
         "fp32",
         description="arithmetic of the LSTM's input projection: fp32, bf16 (fp32 master weights and Adam state), "
         "or auto (bf16 where the device is fast at it)",
+    )
+    trunk: TrunkMode = Field(
+        "auto", description="how the backbone runs when extracting: compiled, eager, or auto (compiled where possible)"
     )
     recurrent: Literal["lstm", "rnn"] = Field("lstm", description="recurrent layer of the visual stage")
     hidden: int = Field(512, ge=1, description="recurrent hidden size (r^v has 2x this with attention)")
@@ -92,6 +102,7 @@ class ClueAIParams(BaseModel):
             weights_path=self.weights_path,
             init_seed=self.init_seed,
             precision=self.precision,
+            trunk=self.trunk,
         )
 
 
@@ -260,9 +271,10 @@ class ClueAI(Method):
             return {}
         store = features if features is not None else FeatureStore(default_cache_dir())
         spec = self.params.backbone_spec()
-        # the features' precision and the input projection's are part of what decides the results
+        # how the features were computed and the input projection's precision decide the results too
         projection = resolve_precision(self.params.projection, store.device)
-        return {**store.resolve(spec).identity, "precision": store.precision(spec), "projection": projection}
+        extraction = {"precision": store.precision(spec), "trunk": store.trunk_mode(spec), "projection": projection}
+        return {**store.resolve(spec).identity, **extraction}
 
     @classmethod
     def search_space(cls, trial: Any) -> dict[str, Any]:

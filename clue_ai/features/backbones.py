@@ -21,6 +21,17 @@ Choices the paper leaves open, and what this module does:
   ~4× the fp32 rate here; without those units bf16 is emulated, no faster than fp32) and on a CUDA device
   that supports bf16, fp32 otherwise. bf16 features differ from fp32 ones by < 1 % relative (VGG16,
   ResNet18) and are stored widened to fp32, exactly.
+* **Compiled trunk.** ``trunk: compiled | eager | auto`` is how the trunk runs when features are
+  extracted. ``compiled`` is ``torch.compile`` (inductor, weights frozen as constants, a dynamic
+  batch dimension so every batch size shares one compilation): convolutions get their ReLU fused
+  as a oneDNN post-op and ResNets' batch norms folded into the convolutions, so no separate pass
+  over the activation maps is left (on this project's AMX CPU, bf16: VGG16 1.4–1.9×, AlexNet 2.2×,
+  ResNet18 4× the eager rate). Compiling costs ≈ 15–30 s the first time in a machine and ≈ 5 s
+  once inductor's on-disk cache holds it. VGG16 and AlexNet give bit-identical features either
+  way; folded batch norms change ResNet features by ≈ 0.5 % in bf16 (5e-7 in fp32), so the resolved
+  mode is part of the store key and of the provenance, like the precision. ``auto`` is compiled on
+  a CPU when a C++ compiler (which inductor needs) is on the PATH, eager otherwise and on CUDA
+  (where inductor needs Triton). Grad-CAM always runs the eager trunk (it needs gradients).
 * **Provenance.** Every resolution yields a JSON-able dict stored with features, models and
   results, the resolved precision included; its identity part (backbone, pooling, file SHA-256 or
   random seed + torchvision version, whose initialisers define the random weights) is what the
@@ -34,6 +45,8 @@ import functools
 import hashlib
 import logging
 import os
+import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -51,6 +64,8 @@ log = logging.getLogger(__name__)
 BackboneName = Literal["vgg16", "alexnet", "resnet18", "resnet101"]
 Precision = Literal["auto", "fp32", "bf16"]
 ResolvedPrecision = Literal["fp32", "bf16"]
+TrunkMode = Literal["auto", "compiled", "eager"]
+ResolvedTrunkMode = Literal["compiled", "eager"]
 CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
 """/proc/cpuinfo flags of the units that run bf16 faster than fp32 (AMX tiles, AVX512-BF16 dot products)."""
 BACKBONES: tuple[str, ...] = ("vgg16", "alexnet", "resnet18", "resnet101")
@@ -90,6 +105,7 @@ class BackboneSpec(BaseModel):
     precision: Precision = Field(
         "auto", description="extraction arithmetic; auto = bf16 where the device is fast at it"
     )
+    trunk: TrunkMode = Field("auto", description="how the trunk runs; auto = compiled on a CPU with a C++ compiler")
 
     @property
     def resolved_pooling(self) -> Literal["none", "avg"]:
@@ -154,6 +170,27 @@ def resolve_precision(precision: Precision, device: str) -> ResolvedPrecision:
     if kind == "cuda":
         return "bf16" if cuda_bf16 else "fp32"
     return "bf16" if kind == "cpu" and cpu_bf16_units() else "fp32"
+
+
+def cxx_compiler() -> str | None:
+    """The C++ compiler inductor would use ($CXX, else c++, g++ or clang++ on the PATH), or None."""
+    candidates = [os.environ["CXX"]] if os.environ.get("CXX") else ["c++", "g++", "clang++"]
+    return next((found for name in candidates if (found := shutil.which(name))), None)
+
+
+def resolve_trunk_mode(mode: TrunkMode, device: str) -> ResolvedTrunkMode:
+    """``auto`` made concrete for ``device``; ``compiled`` without what inductor needs is refused."""
+    kind = torch.device(device).type
+    if mode == "eager" or (mode == "auto" and (kind != "cpu" or cxx_compiler() is None)):
+        return "eager"
+    if kind == "cpu" and cxx_compiler() is None:
+        raise ConfigError("trunk: compiled needs a C++ compiler for torch.compile (set CXX, install g++) or use eager")
+    return "compiled"
+
+
+def compile_trunk(trunk: Trunk) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``trunk`` through inductor with frozen weights and a dynamic batch dimension (see the module docstring)."""
+    return torch.compile(trunk, dynamic=True, options={"freezing": True})
 
 
 def hub_checkpoint(name: str) -> Path:
@@ -228,6 +265,7 @@ def resolve_weights(spec: BackboneSpec, weights_dir: Path | None = None, device:
         "backbone": spec.name,
         "pooling": spec.resolved_pooling,
         "precision": resolve_precision(spec.precision, device),
+        "trunk": resolve_trunk_mode(spec.trunk, device),
     }
     if spec.weights_path is not None:
         if spec.pretrained == "random":

@@ -58,7 +58,15 @@ import numpy as np
 import torch
 
 from clue_ai.data.episode import Episode
-from clue_ai.features.backbones import BackboneSpec, ResolvedWeights, Trunk, build_trunk, resolve_weights
+from clue_ai.errors import ConfigError
+from clue_ai.features.backbones import (
+    BackboneSpec,
+    ResolvedWeights,
+    Trunk,
+    build_trunk,
+    compile_trunk,
+    resolve_weights,
+)
 from clue_ai.preprocess import (
     PreprocessConfig,
     frame_image,
@@ -150,6 +158,11 @@ class _Slot:
     folder: Path  # the entry's context folder (locked while extracting)
 
 
+_COMPILED_TRUNKS: dict[tuple[BackboneSpec, str, str], Callable[[torch.Tensor], torch.Tensor]] = {}
+"""Compiled trunks by (spec, device, provenance), shared by every store of the process: a runner's
+worker compiles a backbone once, not once per run."""
+
+
 class FeatureStore:
     """Cached frozen-backbone features (and MFCCs) under ``root``; see the module docstring.
 
@@ -185,6 +198,10 @@ class FeatureStore:
         """The resolved extraction precision of ``spec`` on this store's device: ``fp32`` or ``bf16``."""
         return self.resolve(spec).provenance["precision"]
 
+    def trunk_mode(self, spec: BackboneSpec) -> str:
+        """How ``spec``'s trunk runs on this store's device when extracting: ``compiled`` or ``eager``."""
+        return self.resolve(spec).provenance["trunk"]
+
     def _read(self, path: Path, recheck: bool = False) -> np.ndarray | None:
         """An entry's array; None when absent or corrupt (counted, and logged once per store, unless this is
         the re-read under the lock of an entry already found missing)."""
@@ -218,6 +235,7 @@ class FeatureStore:
             "dataset": dataset_fingerprint or "content-addressed",
             "weights": self.resolve(spec).identity,
             "precision": self.precision(spec),
+            "trunk": self.trunk_mode(spec),
             "crop_box": list(preprocess.crop_box) if preprocess.crop_box else None,
             "image_size": preprocess.image_size,
             "transform": transform,
@@ -307,14 +325,27 @@ class FeatureStore:
     def forward(self, spec: BackboneSpec, images: np.ndarray) -> np.ndarray:
         """uint8 images ``[B, S, S, 3]`` → float32 features ``[B, D]`` (one counted backbone pass).
 
-        Channels-last, under bf16 autocast when ``spec``'s precision resolves to bf16 on this device.
+        Channels-last, under bf16 autocast when ``spec``'s precision resolves to bf16 on this device,
+        through the compiled trunk when ``spec``'s trunk mode resolves to compiled.
         """
         trunk = self.trunk(spec)
+        if self.trunk_mode(spec) == "compiled":
+            key = (spec, self.device, json.dumps(self.resolve(spec).provenance, sort_keys=True))
+            if key not in _COMPILED_TRUNKS:
+                _COMPILED_TRUNKS[key] = compile_trunk(trunk)
+            trunk = _COMPILED_TRUNKS[key]
         batch = torch.from_numpy(imagenet_normalize(images)).to(self.device)
         device_type = torch.device(self.device).type
         bf16 = self.precision(spec) == "bf16"
         with torch.inference_mode(), torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16):
-            out = trunk(batch.contiguous(memory_format=torch.channels_last))
+            try:
+                out = trunk(batch.contiguous(memory_format=torch.channels_last))
+            except Exception as error:
+                if trunk is self._trunks[spec]:
+                    raise
+                _COMPILED_TRUNKS.pop(key)
+                message = f"torch.compile of the {spec.name} trunk failed ({type(error).__name__}: {error}); "
+                raise ConfigError(message + "set the method's trunk: eager") from error
         self.stats.forward_passes += 1
         self.stats.frames_extracted += len(images)
         return out.float().cpu().numpy()
