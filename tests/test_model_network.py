@@ -101,3 +101,15 @@ def test_recurrent_equals_torch_on_packed_sequences(cell, reference):
 def test_class_weights_value_rare_classes_more():
     weights = class_weights(np.array([0, 0, 0, 1, 2, 2]), 4)
     np.testing.assert_allclose(weights.numpy(), [6 / (4 * 3), 6 / 4, 6 / (4 * 2), 0.0])
+
+
+def test_frame_dropout_is_inverted_dropout():
+    """Kept entries are scaled by 1/(1-p), about 1-p of them are kept, and evaluation passes inputs through."""
+    from clue_ai.cluenet.network import FrameDropout
+
+    torch.manual_seed(0)
+    drop, x = FrameDropout(0.4), torch.ones(200, 500)
+    out = drop.train()(x)
+    assert out.unique().tolist() == pytest.approx([0.0, 1 / 0.6])
+    assert (out > 0).float().mean().item() == pytest.approx(0.6, abs=0.01)
+    assert torch.equal(drop.eval()(x), x) and torch.equal(FrameDropout(0.0).train()(x), x)

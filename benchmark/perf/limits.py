@@ -26,7 +26,7 @@ def best_time(fn: Callable[[], Any], repeats: int) -> float:
     return min(times)
 
 
-def gemm_gflops(precision: str = "fp32", n: int = 4096, repeats: int = 3) -> float:
+def gemm_gflops(precision: str = "fp32", n: int = 4096, repeats: int = 6) -> float:
     """``torch.matmul`` of two ``n × n`` matrices in ``precision`` (fp32 or bf16), GFLOP/s (2n³ FLOPs)."""
     a = torch.randn(n, n, dtype=DTYPES[precision])
     b = torch.randn(n, n, dtype=DTYPES[precision])

@@ -186,7 +186,7 @@ def training_step(episodes: int, frames: int, epochs: int, batch: int = 16) -> d
             net.visual.recurrent.projection = precision
             gemm, bandwidth = gemm_gflops(precision), stream_gb_per_s()
             measured[precision] = {
-                "seconds_per_step": best_time(lambda: train(net, inputs, targets, config), repeats=2) / steps,
+                "seconds_per_step": best_time(lambda: train(net, inputs, targets, config), repeats=3) / steps,
                 "gemm_gflop_per_s": gemm,
                 "stream_gb_per_s": bandwidth,
             }

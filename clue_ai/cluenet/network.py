@@ -94,6 +94,24 @@ class Recurrent(nn.Module):
         return torch.stack(outputs, dim=1), h
 
 
+class FrameDropout(nn.Module):
+    """Inverted dropout, as ``nn.Dropout``, with its mask drawn as ``uniform >= p``.
+
+    On the CPU ``nn.Dropout``'s ``bernoulli_`` costs about twice a uniform draw and a compare; on the
+    25 088-wide frame features it was 15 % of a VGG16-LSTM training step (reports/perf/perf.md). The
+    distribution of the mask is the same; its random stream (torch's generator, seeded) differs.
+    """
+
+    def __init__(self, p: float):
+        super().__init__()
+        self.p = p
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0:
+            return x
+        return x * (torch.rand_like(x) >= self.p).to(x.dtype).mul_(1.0 / (1.0 - self.p))
+
+
 class VisualStage(nn.Module):
     """Per-frame features ``[B, T, D]`` (+ real lengths) → ``r^v`` and per-frame attention weights."""
 
@@ -103,7 +121,7 @@ class VisualStage(nn.Module):
         super().__init__()
         self.register_buffer("mean", torch.zeros(input_dim))
         self.register_buffer("std", torch.ones(input_dim))
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = FrameDropout(dropout)
         self.recurrent = Recurrent(input_dim, hidden, recurrent, projection)
         self.attention = nn.Sequential(nn.Linear(hidden, hidden), nn.Tanh()) if attention else None
         self.out_dim = 2 * hidden if attention else hidden
