@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from clue_ai.sim.agent import PALM_HALF_HEIGHT, ExternalAgent, Grab, LetGo
 from clue_ai.sim.robot import (
+    FINGER_HALF_THICKNESS,
     FINGER_LENGTH,
     FINGER_TRAVEL,
     PALM_HALF,
@@ -59,6 +60,8 @@ CHICKPEA_PITCH = 2 * CHICKPEA_RADIUS + 0.0008  # grain spacing within a layer of
 LAYER_SPACING = 0.82 * CHICKPEA_PITCH  # height between those layers (they settle a little lower)
 SAFE_MAX_SPILL = 3  # chickpeas a successful pour may drop on the table
 SPC_MIN_SPILL = 6  # chickpeas an overflow must put on the table
+REGRASP_PROBABILITY = 0.35  # per grasp, in every class and task: a miss or a readjust before the final close
+OPEN_PUSH_PROBABILITY = 0.5  # per push episode: pushed with open fingers (one finger's side) instead of a fist
 INTERVENING = ("LOC", "DIS")
 
 
@@ -135,6 +138,9 @@ class Script:
         self.hesitancy = float(rng.uniform(0.0, 0.35))  # chance of a pause before each pick or place
         self.clearance = float(rng.uniform(0.10, 0.20))  # approach height above an object's top
         self.pauses: list[float] = []
+        self.regrasps: list[str] = []  # per grasp: "none", "miss" or "readjust" (see :meth:`grasp`)
+        self.holds: list[float] = []  # pauses while holding an object
+        self.push_fingers: str | None = None  # "open" or "closed", drawn by a push
 
     def d(self, seconds: float) -> float:
         return seconds * self.pace * float(self.rng.uniform(0.92, 1.08))
@@ -149,18 +155,51 @@ class Script:
         self.pauses.append(float(self.rng.uniform(0.3, 1.8)))
         return [Wait(self.pauses[-1], "hesitate")]
 
+    def grasp(self, at: np.ndarray, short: np.ndarray, rot: Rotation, opening: float, seconds: float) -> list[Action]:
+        """Reach the grasp pose ``at`` and close, sometimes with a regrasp, as real grasps go: with
+        :data:`REGRASP_PROBABILITY` either a *miss* (the robot stops short at ``short``, closes on air,
+        reopens and goes on to ``at``) or a *readjust* (it closes on the object, finds the grip poor,
+        reopens and closes again). The first close of a regrasp is not a grasp (no hold is made), so only
+        the final close is judged; both read on the gripper as a real fumble does."""
+        kind = "none"
+        if self.rng.random() < REGRASP_PROBABILITY:
+            kind = str(self.rng.choice(["miss", "readjust"]))
+        self.regrasps.append(kind)
+        if kind == "none":
+            return [self.move(at, rot, seconds, "pick"), Fingers(0.0, self.d(0.6), "pick")]
+        fumble = [
+            Fingers(float(self.rng.uniform(0.0, 0.3)), self.d(0.5), "regrasp", grasp=False),
+            *self.hesitate(),
+            Fingers(opening, self.d(0.3), "regrasp", grasp=False),
+        ]
+        if kind == "miss":
+            fumble = [self.move(short, rot, seconds, "pick"), *fumble, self.move(at, rot, 0.6, "pick")]
+        else:
+            fumble = [self.move(at, rot, seconds, "pick"), *fumble]
+        return [*fumble, Fingers(0.0, self.d(0.6), "pick")]
+
+    def hold(self) -> list[Action]:
+        """Sometimes a pause while holding (re-checking the grip or the way), with the episode's hesitancy."""
+        if self.rng.random() >= self.hesitancy:
+            return []
+        self.holds.append(float(self.rng.uniform(0.4, 2.0)))
+        return [Wait(self.holds[-1], "hold")]
+
     def pick(self, xy: np.ndarray, top: float, yaw: float, width: float) -> list[Action]:
-        """move-to-object then pick: approach from above, open a little wider than the object, descend, close, lift."""
+        """move-to-object then pick: approach from above, open a little wider than the object, descend, close
+        (see :meth:`grasp`; a miss stops with the fingertips 1-3 cm above the object's top), lift."""
         rot = Rotation.from_euler("z", yaw)
         low = palm_height(top)
+        short = top + float(self.rng.uniform(0.01, 0.03)) + FINGER_LENGTH + PALM_HALF[2]
         above = top + self.clearance
+        opening = min(1.0, (width / 2 + 0.015) / FINGER_TRAVEL)
         return [
             self.move([*xy, above], rot, 1.6, "move-to-object"),
             *self.hesitate(),
-            Fingers(min(1.0, (width / 2 + 0.015) / FINGER_TRAVEL), self.d(0.2), "open"),
-            self.move([*xy, low], rot, 0.9, "pick"),
-            Fingers(0.0, self.d(0.6), "pick"),
+            Fingers(opening, self.d(0.2), "open"),
+            *self.grasp(np.array([*xy, low]), np.array([*xy, short]), rot, opening, 0.9),
             self.move([*xy, above], rot, 0.9, "pick"),
+            *self.hold(),
         ]
 
     def place(self, xy: np.ndarray, bottom: float, height: float, yaw: float, drop: float) -> list[Action]:
@@ -180,7 +219,14 @@ class Script:
         return [self.move(HOME, TOP_DOWN, 1.6, "move-to-location"), Wait(self.d(0.3))]
 
     def summary(self) -> dict[str, Any]:
-        return {"pace": self.pace, "clearance_m": self.clearance, "pauses_s": self.pauses}
+        return {
+            "pace": self.pace,
+            "clearance_m": self.clearance,
+            "pauses_s": self.pauses,
+            "regrasps": self.regrasps,
+            "holds_s": self.holds,
+            "push_fingers": self.push_fingers,
+        }
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -567,8 +613,9 @@ def build_stack(world: World, rng, label: str, task: str) -> Scenario:
 
 
 def build_push(world: World, rng, label: str, task: str) -> Scenario:
-    """Push an object along the table with closed fingers. SAFE pushes low (below the tipping height, so it
-    slides); OTA pushes a tall object high, above h = half-width / friction, so it overturns."""
+    """Push an object along the table with a closed fist or, drawn per episode in every class, the side of one
+    open finger. SAFE pushes low (below the tipping height, so it slides); OTA pushes a tall object high,
+    above h = half-width / friction, so it overturns."""
     layout = Layout(rng)
     gripper, script, t0 = _start(world, rng)
     tall = label == "OTA" or rng.random() < 0.6
@@ -595,12 +642,16 @@ def build_push(world: World, rng, label: str, task: str) -> Scenario:
     contact = float(rng.uniform(0.78, 0.92)) * height if label == "OTA" else float(rng.uniform(0.012, 0.025))
     finger_tip_below_palm = FINGER_LENGTH + PALM_HALF[2]
     z = contact + finger_tip_below_palm - 0.006  # the lower fingertip edge meets the object at ``contact``
-    reach = 0.035 + 0.04  # object half-width bound plus the closed fingers' half thickness and a margin
+    opening = 1.0 if rng.random() < OPEN_PUSH_PROBABILITY else 0.0
+    script.push_fingers = "open" if opening else "closed"
+    face = FINGER_TRAVEL * opening + 0.008 + FINGER_HALF_THICKNESS  # the leading finger's outer face from the palm
+    reach = 0.035 + face + 0.026  # object half-width bound, the leading finger and a margin
     before = xy - push_dir * reach
+    layout.taken.append((before, 0.07))  # the descent beside the object stays clear of distractors
     after = xy + push_dir * (distance - reach + 0.04)
     rot = Rotation.from_euler("z", 0.0)
     actions = [
-        Fingers(0.0, script.d(0.4), "push", grasp=False),
+        Fingers(opening, script.d(0.4), "push", grasp=False),
         script.move([*before, z + 0.12], rot, 1.6, "move-to-object"),
         script.move([*before, z], rot, 0.9, "move-to-object"),
         Move(Pose(np.array([*after, z]), rot), distance / float(rng.uniform(0.08, 0.13)), "push"),
@@ -703,9 +754,10 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
     actions = [
         script.move(cup_palm + np.array([-0.1, 0, 0.05]), SIDE, 1.6, "move-to-object"),
         Fingers(1.0, script.d(0.2), "open"),
-        script.move(cup_palm, SIDE, 1.0, "pick"),
-        Fingers(0.0, script.d(0.6), "pick"),
+        # a miss stops with the fingertips 1-2 cm short of the cup
+        *script.grasp(cup_palm, cup_palm - np.array([FINGER_LENGTH + 0.008, 0, 0]), SIDE, 1.0, 1.0),
         script.move(lift, SIDE, 1.0, "pick"),
+        *script.hold(),
         script.move(over + np.array([0, 0, 0.03]), SIDE, 1.4, "move-to-location"),
         script.move(over, Rotation.from_euler("x", roll * 0.7) * SIDE, 1.1, "pour"),
         script.move(over, tilted, 1.6, "pour"),  # the last part slowly, so the chickpeas trickle out
