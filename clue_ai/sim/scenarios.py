@@ -471,7 +471,7 @@ def build_put_in(world: World, rng, label: str, task: str) -> Scenario:
     else:
         world.add_vessel("container", inner, wall_h * 0.8, 0.006, cxy, BOWL_COLOURS[rng.integers(len(BOWL_COLOURS))])
     container = world.body("container")
-    size = float(rng.uniform(0.035, 0.045))
+    size = float(rng.uniform(0.035, 0.055))  # as small as 3.5 cm, as large as a stacking block
     fill = _heap(world, rng, cxy, inner, full, round_)
     target, yaw = _block(world, rng, layout, "target", size=size)
     pos, _ = world.pose(target)
@@ -846,6 +846,10 @@ BUILDERS: dict[str, Callable[[World, np.random.Generator, str, str], Scenario]] 
 
 
 PASSER_BY_PROBABILITY = 0.3
+SETTLE_STEPS = 120
+"""Physics steps before t = 0, so that objects dropped just above the table (distractor meshes) are at rest
+when the recording starts: the scene is then still until something acts, and its first frames are drawn once
+(:func:`clue_ai.sim.sensors._same_scene`)."""
 
 
 def _passer_by(world: World, rng, end: float) -> ExternalAgent:
@@ -871,6 +875,8 @@ def _passer_by(world: World, rng, end: float) -> ExternalAgent:
 def build(world: World, rng: np.random.Generator, label: str, task: str) -> Scenario:
     """The scenario for ``label`` performing ``task``, with the world's objects recorded for the metadata."""
     scenario = BUILDERS[task](world, rng, label, task)
+    for _ in range(SETTLE_STEPS):
+        pb.stepSimulation(physicsClientId=world.client)
     scenario.objects = _objects_summary(world)
     scenario.start = scenario.gripper.plan[0][0]
     if rng.random() < PASSER_BY_PROBABILITY:

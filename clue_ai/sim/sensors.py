@@ -27,6 +27,7 @@ from clue_ai.sim.robot import Gripper, Hand
 from clue_ai.sim.world import GRAVITY, PARKED, World
 
 MIN_IMPACT_DV = 0.04  # m/s of unexplained velocity change that counts as an impact
+STILL_M = 5e-4  # a scene whose bodies all moved less than this (m, and quaternion components) draws the same frame
 
 
 @dataclass
@@ -160,15 +161,18 @@ class Recorder:
         Bodies created after a snapshot (free grains released from a bed) are parked out of view for it."""
         client = self.world.client
         ids = [pb.getBodyUniqueId(i, physicsClientId=client) for i in range(pb.getNumBodies(physicsClientId=client))]
+        drawn: Snapshot | None = None
         for shot in self.rec.snapshots:
             if shot.time > until + 1e-9:
                 break
-            for body in ids:
-                pos, orn = shot.poses.get(body, (PARKED, (0.0, 0.0, 0.0, 1.0)))
-                pb.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=client)
-            for joint, q in enumerate(shot.fingers):
-                pb.resetJointState(self.gripper.body, joint, q, physicsClientId=client)
-            rgb, depth, bodies = self.camera.capture()
+            if drawn is None or not _same_scene(drawn, shot):
+                for body in ids:
+                    pos, orn = shot.poses.get(body, (PARKED, (0.0, 0.0, 0.0, 1.0)))
+                    pb.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=client)
+                for joint, q in enumerate(shot.fingers):
+                    pb.resetJointState(self.gripper.body, joint, q, physicsClientId=client)
+                rgb, depth, bodies = self.camera.capture()
+                drawn = shot
             self.rec.frames.append(rgb)
             self.rec.depth.append(depth)
             self.rec.frame_times.append(shot.time)
@@ -224,3 +228,14 @@ class Recorder:
                     where = np.array(c[6])
         if power > 0:
             self.rec.scrape.append((t, power, where))
+
+
+def _same_scene(a: Snapshot, b: Snapshot) -> bool:
+    """Whether two snapshots draw the same frame: nothing moved by more than half a millimetre (half a pixel at
+    640×480, less than the camera model's head shake; resting vessels creep by about that much per second).
+    A scene at rest, before the robot moves or after it is home, is then rendered once, not once per frame."""
+    if a.poses.keys() != b.poses.keys() or not np.allclose(a.fingers, b.fingers, rtol=0, atol=STILL_M):
+        return False
+    before = np.array([[*pos, *orn] for pos, orn in a.poses.values()])
+    after = np.array([[*pos, *orn] for pos, orn in b.poses.values()])
+    return bool(np.max(np.abs(before - after)) < STILL_M)
