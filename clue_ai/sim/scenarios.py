@@ -515,9 +515,22 @@ def build_put_in(world: World, rng, label: str, task: str) -> Scenario:
         "drop_m": drop,
     }
     probe = _tracker(world, ["target"])
-    return Scenario(
+    scenario = Scenario(
         world, gripper, label, task, end, {"target": target, "container": container}, probe, judge, agent, params
     )
+    if full:
+        release = next(t for t, action in gripper.plan if isinstance(action, Fingers) and action.label == "place")
+
+        def early_verdict() -> None:
+            """An object that lies still on the heap 1.5 s after its release stays there: the attempt ends
+            here instead of being recorded to the end of the script and rejected by the judge."""
+            pos, _ = world.pose(target)
+            speed = np.linalg.norm(pb.getBaseVelocity(target, physicsClientId=world.client)[0])
+            if inside(pos[:2]) and speed < 0.02:
+                raise Rejected("FCA: the object stayed on the full container")
+
+        scenario.triggers.append((release + 1.5, early_verdict))
+    return scenario
 
 
 def _heap(world: World, rng, cxy: np.ndarray, inner: float, full: bool, round_: bool) -> list[int]:
@@ -736,8 +749,6 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
         for grain in settled:
             world.retire(grain)  # not removed: pybullet's batch creation assumes contiguous free body ids
         top_bed = world.add_chickpea_bed(bowl, points, CHICKPEA_RADIUS, "top")
-        if bed:
-            pb.setCollisionFilterPair(top_bed, world.body("bowl-bed"), -1, -1, 0, physicsClientId=world.client)
     cup_bed = world.add_chickpea_bed(cup, _lattice(cup_xy, cup_r, wall, poured, rng), CHICKPEA_RADIUS)
     # side grasp at mid-height of the cup, fingers pointing away from the robot
     grip_z = cup_h * 0.38  # low on the cup, so the fingers stay clear of the bowl when the cup is tilted over it
@@ -773,6 +784,7 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
     righted = max(t + action.duration for t, action in gripper.plan if action.label == "pour")
     _fill_distractors(world, rng, layout)
     outer = bowl_r + wall + 0.002
+    fused = [0]  # free grains fused back into beds once they rest in the bowl after the pour
 
     def probe() -> dict[str, Any]:
         grains = [world.pose(b)[0] for b, info in world.bodies.items() if info.kind == "particle"]
@@ -780,8 +792,14 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
         off = np.linalg.norm(pos[:, :2] - bowl_xy, axis=1) > outer
         cup_off = np.linalg.norm(pos[:, :2] - world.pose(cup)[0][:2], axis=1) > cup_r + wall + 0.002
         spilled = int(np.count_nonzero(off & cup_off & (pos[:, 2] < 2.5 * CHICKPEA_RADIUS)))
-        in_bowl = int(np.count_nonzero(~off & (pos[:, 2] < bowl_h + 3 * CHICKPEA_RADIUS)))
+        in_bowl = fused[0] + int(np.count_nonzero(~off & (pos[:, 2] < bowl_h + 3 * CHICKPEA_RADIUS)))
         return {"spilled": spilled, "in_bowl": in_bowl}
+
+    def resting_in_bowl(pos: np.ndarray) -> bool:
+        return bool(np.linalg.norm(pos[:2] - bowl_xy) < bowl_r and pos[2] < bowl_h + 4 * CHICKPEA_RADIUS)
+
+    def fuse() -> None:
+        fused[0] += world.fuse_resting(bowl, resting_in_bowl, CHICKPEA_RADIUS)
 
     def judge(rec: Recording) -> Outcome:
         _require_grasps(gripper, ["cup"])
@@ -833,6 +851,7 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
     if top_bed is not None:
         scenario.triggers.append((tilt_starts, lambda: world.release_bed(top_bed, "pea-bowl")))
     scenario.triggers.append((righted + 0.5, early_verdict))
+    scenario.triggers.append((righted + 0.55, fuse))  # the pile in the bowl has settled: its grains rest again
     return scenario
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -337,12 +338,16 @@ class World:
             self.register(body, BodyInfo(f"{prefix}{k}", "particle", mat, 2 * radius, mass))
         return ids
 
-    def add_chickpea_bed(self, vessel: int, points: np.ndarray, radius: float, part: str = "bed") -> int:
+    def add_chickpea_bed(
+        self, vessel: int, points: np.ndarray, radius: float, part: str = "bed", rgba: tuple | None = None
+    ) -> int:
         """Chickpeas at rest in a vessel, fused into one body riding on it: the packed lower layers of a
-        bowl's pile, or a cup's contents while the cup is carried upright (see :meth:`release_bed`).
+        bowl's pile, a cup's contents while the cup is carried upright (see :meth:`release_bed`), or poured
+        grains once they have come to rest (see :meth:`fuse_resting`, which passes their colour as ``rgba``).
 
         Grains at rest relative to their vessel do not move, and fusing them removes hundreds of resting
-        sphere-sphere contacts per step (measured: 6.6 → 0.7 ms per step for a full bowl)."""
+        sphere-sphere contacts per step (measured: 6.6 → 0.7 ms per step for a full bowl). Beds do not collide
+        with each other (each rides on its vessel; packed layers that touch would push apart)."""
         c = self.client
         centre, _ = self.pose(vessel)
         local = (points - centre).tolist()
@@ -356,10 +361,12 @@ class World:
         mat = MATERIALS["chickpea"]
         mass = n * mat.density * 4 / 3 * math.pi * radius**3
         bed = pb.createMultiBody(mass, col, vis, centre.tolist(), physicsClientId=c)
-        shade = np.clip(np.array(CHICKPEA_COLOUR) + self.rng.normal(0, 0.02, 3), 0, 1)
-        pb.changeVisualShape(bed, -1, rgbaColor=(*shade, 1), physicsClientId=c)
+        if rgba is None:
+            rgba = (*np.clip(np.array(CHICKPEA_COLOUR) + self.rng.normal(0, 0.02, 3), 0, 1), 1)
+        pb.changeVisualShape(bed, -1, rgbaColor=rgba, physicsClientId=c)
         self._dynamics(bed, mat)
-        pb.setCollisionFilterPair(bed, vessel, -1, -1, 0, physicsClientId=c)
+        for other in [vessel, *self.beds]:
+            pb.setCollisionFilterPair(bed, other, -1, -1, 0, physicsClientId=c)
         joint = pb.createConstraint(
             vessel, -1, bed, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=c
         )
@@ -382,6 +389,25 @@ class World:
             velocity = np.asarray(linear) + np.cross(angular, offset)
             pb.resetBaseVelocity(grain, velocity.tolist(), angular, physicsClientId=self.client)
         return grains
+
+    def fuse_resting(self, vessel: int, inside: Callable[[np.ndarray], bool], radius: float) -> int:
+        """Fuse the free chickpeas that have come to rest inside ``vessel`` (``inside`` of their position, speed
+        below 1 cm/s) into beds on it, one per colour, so that a poured pile stops costing its resting contacts
+        every step; returns how many grains were fused. Grains still moving stay free."""
+        groups: dict[tuple, list[int]] = {}
+        for body, info in list(self.bodies.items()):
+            if info.kind != "particle":
+                continue
+            pos, _ = self.pose(body)
+            if inside(pos) and np.linalg.norm(pb.getBaseVelocity(body, physicsClientId=self.client)[0]) < 0.01:
+                rgba = tuple(pb.getVisualShapeData(body, physicsClientId=self.client)[0][7])
+                groups.setdefault(rgba, []).append(body)
+        for k, (rgba, grains) in enumerate(groups.items()):
+            points = np.array([self.pose(grain)[0] for grain in grains])
+            for grain in grains:
+                self.retire(grain)
+            self.add_chickpea_bed(vessel, points, radius, f"settled{k}", rgba)
+        return sum(len(grains) for grains in groups.values())
 
     def add_urdf(self, name: str, file: str, xy, yaw: float, scale: float, material: str, kind="distractor") -> int:
         """A mesh object from pybullet_data (duck, lego brick, ...), dropped just above the table."""
