@@ -20,9 +20,10 @@ from clue_ai.sim.scenarios import CLASSES, TASKS
 from clue_ai.sim.simulate_one import SimConfig, simulate_episode
 
 
-def measure(config: SimConfig, seed: int = 0) -> dict[tuple[str, str], dict[str, float]]:
-    """Core-seconds (simulation+rendering, encoding) and bytes on disk of one episode per (class, task)."""
-    results = {}
+def measure(config: SimConfig, seed: int = 0, seeds: int = 1) -> dict[tuple[str, str], dict[str, float]]:
+    """Core-seconds (simulation+rendering, encoding), bytes on disk and attempts per episode of each (class,
+    task), averaged over ``seeds`` episodes (one seed's attempts are luck: FCA needs 1 to 10)."""
+    runs: dict[tuple[str, str], list[dict[str, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         writer = DatasetWriter(
             Path(tmp) / "ds",
@@ -33,20 +34,23 @@ def measure(config: SimConfig, seed: int = 0) -> dict[tuple[str, str], dict[str,
             audio_subtype=AUDIO_SUBTYPE,
         )
         pairs = [(label, task) for label in CLASSES for task in TASKS[label]]
-        for k, (label, task) in enumerate(pairs):
-            started = time.process_time()
-            episode = simulate_episode(label, seed + k, f"m{k}", task, config)
-            simulated = time.process_time()
-            folder = writer.write(episode)
-            written = time.process_time()
-            size = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
-            results[(label, task)] = {
-                "simulate_s": simulated - started,
-                "encode_s": written - simulated,
-                "bytes": size,
-                "attempts": episode.meta["attempt"] + 1,
-            }
-    return results
+        for repeat in range(seeds):
+            for k, (label, task) in enumerate(pairs):
+                started = time.process_time()
+                episode = simulate_episode(label, seed + k + 1000 * repeat, f"m{k}-{repeat}", task, config)
+                simulated = time.process_time()
+                folder = writer.write(episode)
+                written = time.process_time()
+                size = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+                runs.setdefault((label, task), []).append(
+                    {
+                        "simulate_s": simulated - started,
+                        "encode_s": written - simulated,
+                        "bytes": size,
+                        "attempts": episode.meta["attempt"] + 1,
+                    }
+                )
+    return {pair: {key: float(np.mean([r[key] for r in rs])) for key in rs[0]} for pair, rs in runs.items()}
 
 
 def project(results: dict[tuple[str, str], dict[str, float]], counts: dict[str, int]) -> dict[str, float]:
@@ -63,12 +67,14 @@ def main() -> None:
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--camera-hz", type=float, default=1.0)
     parser.add_argument("--cores", type=int, default=2)
+    parser.add_argument("--seeds", type=int, default=1, help="episodes per (class, task), averaged")
     args = parser.parse_args()
-    results = measure(SimConfig(width=args.width, height=args.height, camera_hz=args.camera_hz))
+    config = SimConfig(width=args.width, height=args.height, camera_hz=args.camera_hz)
+    results = measure(config, seeds=args.seeds)
     print("class  task        attempts  simulate_s  encode_s  MB")
     for (label, task), r in results.items():
         print(
-            f"{label:6} {task:11} {r['attempts']:8d}  {r['simulate_s']:10.2f}  {r['encode_s']:8.2f}  "
+            f"{label:6} {task:11} {r['attempts']:8.1f}  {r['simulate_s']:10.2f}  {r['encode_s']:8.2f}  "
             f"{r['bytes'] / 1e6:5.2f}"
         )
     total = project(results, PAPER_COUNTS)

@@ -119,7 +119,7 @@ class CameraSensor:
         moved = cv2.warpAffine(image, matrix, (width, height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
         signal = moved.astype(np.float32) * np.exp(self.exposure + self.balance).astype(np.float32)
         std = np.sqrt(n.read_std_dn**2 + n.shot_gain_dn * np.maximum(signal, 0))
-        signal += std * rng.standard_normal(signal.shape, dtype=np.float32)
+        signal += std * _gaussian(signal.shape, rng)
         return np.clip(signal + 0.5, 0, 255).astype(np.uint8)
 
     def depth_mm(self, metres: np.ndarray) -> np.ndarray:
@@ -134,6 +134,16 @@ class CameraSensor:
             step = self.noise.depth_step_per_m2 * z2
             metres = np.round(metres / step) * step
         return np.clip(metres * 1000 + 0.5, 0, 65535).astype(np.uint16)
+
+
+def _gaussian(shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+    """Standard normal float32 noise from OpenCV's generator, seeded from ``rng`` (so still determined by the
+    episode seed): a third of numpy's cost for a 640×480×3 frame, where it was the camera model's largest
+    part."""
+    out = np.empty(shape, dtype=np.float32)
+    cv2.setRNGSeed(int(rng.integers(2**31)))
+    cv2.randn(out.reshape(-1, 1), 0.0, 1.0)  # as one channel: a 3-channel array would get σ in its first only
+    return out
 
 
 def pink(n: int, rng: np.random.Generator) -> np.ndarray:
