@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from clue_ai.sim.agent import PALM_HALF_HEIGHT, ExternalAgent, Grab, LetGo
 from clue_ai.sim.robot import (
+    FINGER_HALF_THICKNESS,
     FINGER_LENGTH,
     FINGER_TRAVEL,
     PALM_HALF,
@@ -59,6 +60,8 @@ CHICKPEA_PITCH = 2 * CHICKPEA_RADIUS + 0.0008  # grain spacing within a layer of
 LAYER_SPACING = 0.82 * CHICKPEA_PITCH  # height between those layers (they settle a little lower)
 SAFE_MAX_SPILL = 3  # chickpeas a successful pour may drop on the table
 SPC_MIN_SPILL = 6  # chickpeas an overflow must put on the table
+REGRASP_PROBABILITY = 0.35  # per grasp, in every class and task: a miss or a readjust before the final close
+OPEN_PUSH_PROBABILITY = 0.5  # per push episode: pushed with open fingers (one finger's side) instead of a fist
 INTERVENING = ("LOC", "DIS")
 
 
@@ -135,6 +138,9 @@ class Script:
         self.hesitancy = float(rng.uniform(0.0, 0.35))  # chance of a pause before each pick or place
         self.clearance = float(rng.uniform(0.10, 0.20))  # approach height above an object's top
         self.pauses: list[float] = []
+        self.regrasps: list[str] = []  # per grasp: "none", "miss" or "readjust" (see :meth:`grasp`)
+        self.holds: list[float] = []  # pauses while holding an object
+        self.push_fingers: str | None = None  # "open" or "closed", drawn by a push
 
     def d(self, seconds: float) -> float:
         return seconds * self.pace * float(self.rng.uniform(0.92, 1.08))
@@ -149,18 +155,51 @@ class Script:
         self.pauses.append(float(self.rng.uniform(0.3, 1.8)))
         return [Wait(self.pauses[-1], "hesitate")]
 
+    def grasp(self, at: np.ndarray, short: np.ndarray, rot: Rotation, opening: float, seconds: float) -> list[Action]:
+        """Reach the grasp pose ``at`` and close, sometimes with a regrasp, as real grasps go: with
+        :data:`REGRASP_PROBABILITY` either a *miss* (the robot stops short at ``short``, closes on air,
+        reopens and goes on to ``at``) or a *readjust* (it closes on the object, finds the grip poor,
+        reopens and closes again). The first close of a regrasp is not a grasp (no hold is made), so only
+        the final close is judged; both read on the gripper as a real fumble does."""
+        kind = "none"
+        if self.rng.random() < REGRASP_PROBABILITY:
+            kind = str(self.rng.choice(["miss", "readjust"]))
+        self.regrasps.append(kind)
+        if kind == "none":
+            return [self.move(at, rot, seconds, "pick"), Fingers(0.0, self.d(0.6), "pick")]
+        fumble = [
+            Fingers(float(self.rng.uniform(0.0, 0.3)), self.d(0.5), "regrasp", grasp=False),
+            *self.hesitate(),
+            Fingers(opening, self.d(0.3), "regrasp", grasp=False),
+        ]
+        if kind == "miss":
+            fumble = [self.move(short, rot, seconds, "pick"), *fumble, self.move(at, rot, 0.6, "pick")]
+        else:
+            fumble = [self.move(at, rot, seconds, "pick"), *fumble]
+        return [*fumble, Fingers(0.0, self.d(0.6), "pick")]
+
+    def hold(self) -> list[Action]:
+        """Sometimes a pause while holding (re-checking the grip or the way), with the episode's hesitancy."""
+        if self.rng.random() >= self.hesitancy:
+            return []
+        self.holds.append(float(self.rng.uniform(0.4, 2.0)))
+        return [Wait(self.holds[-1], "hold")]
+
     def pick(self, xy: np.ndarray, top: float, yaw: float, width: float) -> list[Action]:
-        """move-to-object then pick: approach from above, open a little wider than the object, descend, close, lift."""
+        """move-to-object then pick: approach from above, open a little wider than the object, descend, close
+        (see :meth:`grasp`; a miss stops with the fingertips 1-3 cm above the object's top), lift."""
         rot = Rotation.from_euler("z", yaw)
         low = palm_height(top)
+        short = top + float(self.rng.uniform(0.01, 0.03)) + FINGER_LENGTH + PALM_HALF[2]
         above = top + self.clearance
+        opening = min(1.0, (width / 2 + 0.015) / FINGER_TRAVEL)
         return [
             self.move([*xy, above], rot, 1.6, "move-to-object"),
             *self.hesitate(),
-            Fingers(min(1.0, (width / 2 + 0.015) / FINGER_TRAVEL), self.d(0.2), "open"),
-            self.move([*xy, low], rot, 0.9, "pick"),
-            Fingers(0.0, self.d(0.6), "pick"),
+            Fingers(opening, self.d(0.2), "open"),
+            *self.grasp(np.array([*xy, low]), np.array([*xy, short]), rot, opening, 0.9),
             self.move([*xy, above], rot, 0.9, "pick"),
+            *self.hold(),
         ]
 
     def place(self, xy: np.ndarray, bottom: float, height: float, yaw: float, drop: float) -> list[Action]:
@@ -180,7 +219,14 @@ class Script:
         return [self.move(HOME, TOP_DOWN, 1.6, "move-to-location"), Wait(self.d(0.3))]
 
     def summary(self) -> dict[str, Any]:
-        return {"pace": self.pace, "clearance_m": self.clearance, "pauses_s": self.pauses}
+        return {
+            "pace": self.pace,
+            "clearance_m": self.clearance,
+            "pauses_s": self.pauses,
+            "regrasps": self.regrasps,
+            "holds_s": self.holds,
+            "push_fingers": self.push_fingers,
+        }
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -425,7 +471,7 @@ def build_put_in(world: World, rng, label: str, task: str) -> Scenario:
     else:
         world.add_vessel("container", inner, wall_h * 0.8, 0.006, cxy, BOWL_COLOURS[rng.integers(len(BOWL_COLOURS))])
     container = world.body("container")
-    size = float(rng.uniform(0.035, 0.045))
+    size = float(rng.uniform(0.035, 0.055))  # as small as 3.5 cm, as large as a stacking block
     fill = _heap(world, rng, cxy, inner, full, round_)
     target, yaw = _block(world, rng, layout, "target", size=size)
     pos, _ = world.pose(target)
@@ -469,9 +515,22 @@ def build_put_in(world: World, rng, label: str, task: str) -> Scenario:
         "drop_m": drop,
     }
     probe = _tracker(world, ["target"])
-    return Scenario(
+    scenario = Scenario(
         world, gripper, label, task, end, {"target": target, "container": container}, probe, judge, agent, params
     )
+    if full:
+        release = next(t for t, action in gripper.plan if isinstance(action, Fingers) and action.label == "place")
+
+        def early_verdict() -> None:
+            """An object that lies still on the heap 1.5 s after its release stays there: the attempt ends
+            here instead of being recorded to the end of the script and rejected by the judge."""
+            pos, _ = world.pose(target)
+            speed = np.linalg.norm(pb.getBaseVelocity(target, physicsClientId=world.client)[0])
+            if inside(pos[:2]) and speed < 0.02:
+                raise Rejected("FCA: the object stayed on the full container")
+
+        scenario.triggers.append((release + 1.5, early_verdict))
+    return scenario
 
 
 def _heap(world: World, rng, cxy: np.ndarray, inner: float, full: bool, round_: bool) -> list[int]:
@@ -567,8 +626,9 @@ def build_stack(world: World, rng, label: str, task: str) -> Scenario:
 
 
 def build_push(world: World, rng, label: str, task: str) -> Scenario:
-    """Push an object along the table with closed fingers. SAFE pushes low (below the tipping height, so it
-    slides); OTA pushes a tall object high, above h = half-width / friction, so it overturns."""
+    """Push an object along the table with a closed fist or, drawn per episode in every class, the side of one
+    open finger. SAFE pushes low (below the tipping height, so it slides); OTA pushes a tall object high,
+    above h = half-width / friction, so it overturns."""
     layout = Layout(rng)
     gripper, script, t0 = _start(world, rng)
     tall = label == "OTA" or rng.random() < 0.6
@@ -595,12 +655,16 @@ def build_push(world: World, rng, label: str, task: str) -> Scenario:
     contact = float(rng.uniform(0.78, 0.92)) * height if label == "OTA" else float(rng.uniform(0.012, 0.025))
     finger_tip_below_palm = FINGER_LENGTH + PALM_HALF[2]
     z = contact + finger_tip_below_palm - 0.006  # the lower fingertip edge meets the object at ``contact``
-    reach = 0.035 + 0.04  # object half-width bound plus the closed fingers' half thickness and a margin
+    opening = 1.0 if rng.random() < OPEN_PUSH_PROBABILITY else 0.0
+    script.push_fingers = "open" if opening else "closed"
+    face = FINGER_TRAVEL * opening + 0.008 + FINGER_HALF_THICKNESS  # the leading finger's outer face from the palm
+    reach = 0.035 + face + 0.026  # object half-width bound, the leading finger and a margin
     before = xy - push_dir * reach
+    layout.taken.append((before, 0.07))  # the descent beside the object stays clear of distractors
     after = xy + push_dir * (distance - reach + 0.04)
     rot = Rotation.from_euler("z", 0.0)
     actions = [
-        Fingers(0.0, script.d(0.4), "push", grasp=False),
+        Fingers(opening, script.d(0.4), "push", grasp=False),
         script.move([*before, z + 0.12], rot, 1.6, "move-to-object"),
         script.move([*before, z], rot, 0.9, "move-to-object"),
         Move(Pose(np.array([*after, z]), rot), distance / float(rng.uniform(0.08, 0.13)), "push"),
@@ -685,8 +749,6 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
         for grain in settled:
             world.retire(grain)  # not removed: pybullet's batch creation assumes contiguous free body ids
         top_bed = world.add_chickpea_bed(bowl, points, CHICKPEA_RADIUS, "top")
-        if bed:
-            pb.setCollisionFilterPair(top_bed, world.body("bowl-bed"), -1, -1, 0, physicsClientId=world.client)
     cup_bed = world.add_chickpea_bed(cup, _lattice(cup_xy, cup_r, wall, poured, rng), CHICKPEA_RADIUS)
     # side grasp at mid-height of the cup, fingers pointing away from the robot
     grip_z = cup_h * 0.38  # low on the cup, so the fingers stay clear of the bowl when the cup is tilted over it
@@ -703,9 +765,10 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
     actions = [
         script.move(cup_palm + np.array([-0.1, 0, 0.05]), SIDE, 1.6, "move-to-object"),
         Fingers(1.0, script.d(0.2), "open"),
-        script.move(cup_palm, SIDE, 1.0, "pick"),
-        Fingers(0.0, script.d(0.6), "pick"),
+        # a miss stops with the fingertips 1-2 cm short of the cup
+        *script.grasp(cup_palm, cup_palm - np.array([FINGER_LENGTH + 0.008, 0, 0]), SIDE, 1.0, 1.0),
         script.move(lift, SIDE, 1.0, "pick"),
+        *script.hold(),
         script.move(over + np.array([0, 0, 0.03]), SIDE, 1.4, "move-to-location"),
         script.move(over, Rotation.from_euler("x", roll * 0.7) * SIDE, 1.1, "pour"),
         script.move(over, tilted, 1.6, "pour"),  # the last part slowly, so the chickpeas trickle out
@@ -721,6 +784,7 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
     righted = max(t + action.duration for t, action in gripper.plan if action.label == "pour")
     _fill_distractors(world, rng, layout)
     outer = bowl_r + wall + 0.002
+    fused = [0]  # free grains fused back into beds once they rest in the bowl after the pour
 
     def probe() -> dict[str, Any]:
         grains = [world.pose(b)[0] for b, info in world.bodies.items() if info.kind == "particle"]
@@ -728,8 +792,14 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
         off = np.linalg.norm(pos[:, :2] - bowl_xy, axis=1) > outer
         cup_off = np.linalg.norm(pos[:, :2] - world.pose(cup)[0][:2], axis=1) > cup_r + wall + 0.002
         spilled = int(np.count_nonzero(off & cup_off & (pos[:, 2] < 2.5 * CHICKPEA_RADIUS)))
-        in_bowl = int(np.count_nonzero(~off & (pos[:, 2] < bowl_h + 3 * CHICKPEA_RADIUS)))
+        in_bowl = fused[0] + int(np.count_nonzero(~off & (pos[:, 2] < bowl_h + 3 * CHICKPEA_RADIUS)))
         return {"spilled": spilled, "in_bowl": in_bowl}
+
+    def resting_in_bowl(pos: np.ndarray) -> bool:
+        return bool(np.linalg.norm(pos[:2] - bowl_xy) < bowl_r and pos[2] < bowl_h + 4 * CHICKPEA_RADIUS)
+
+    def fuse() -> None:
+        fused[0] += world.fuse_resting(bowl, resting_in_bowl, CHICKPEA_RADIUS)
 
     def judge(rec: Recording) -> Outcome:
         _require_grasps(gripper, ["cup"])
@@ -781,6 +851,7 @@ def build_pour(world: World, rng, label: str, task: str) -> Scenario:
     if top_bed is not None:
         scenario.triggers.append((tilt_starts, lambda: world.release_bed(top_bed, "pea-bowl")))
     scenario.triggers.append((righted + 0.5, early_verdict))
+    scenario.triggers.append((righted + 0.55, fuse))  # the pile in the bowl has settled: its grains rest again
     return scenario
 
 
@@ -794,6 +865,10 @@ BUILDERS: dict[str, Callable[[World, np.random.Generator, str, str], Scenario]] 
 
 
 PASSER_BY_PROBABILITY = 0.3
+SETTLE_STEPS = 120
+"""Physics steps before t = 0, so that objects dropped just above the table (distractor meshes) are at rest
+when the recording starts: the scene is then still until something acts, and its first frames are drawn once
+(:func:`clue_ai.sim.sensors._same_scene`)."""
 
 
 def _passer_by(world: World, rng, end: float) -> ExternalAgent:
@@ -819,6 +894,8 @@ def _passer_by(world: World, rng, end: float) -> ExternalAgent:
 def build(world: World, rng: np.random.Generator, label: str, task: str) -> Scenario:
     """The scenario for ``label`` performing ``task``, with the world's objects recorded for the metadata."""
     scenario = BUILDERS[task](world, rng, label, task)
+    for _ in range(SETTLE_STEPS):
+        pb.stepSimulation(physicsClientId=world.client)
     scenario.objects = _objects_summary(world)
     scenario.start = scenario.gripper.plan[0][0]
     if rng.random() < PASSER_BY_PROBABILITY:
