@@ -32,6 +32,7 @@ from benchmark.tracking import Tracker, flatten
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
 from clue_ai.features import FeatureStore
+from clue_ai.features.backbones import count_as_warned
 from clue_ai.methods import Method, make_method
 from clue_ai.pipeline import ClassMap, Evaluation, Pipeline, RunResult
 from clue_ai.preprocess import PreprocessConfig
@@ -51,6 +52,7 @@ class RunEnv:
     weights_dir: str | None = None
     threads: int = 1  # applied before the run starts, the same on every executor (benchmark.threads)
     quiet: bool = False  # the driver's --quiet: a worker process logs in the driver's format and level
+    warned_backbones: tuple[str, ...] = ()  # random-weight warnings the driver printed: a worker does not repeat them
     tags: dict[str, str] = field(default_factory=dict)
 
 
@@ -83,6 +85,7 @@ def execute_run(run: RunConfig, env: RunEnv) -> dict[str, float]:
         from clue_ai.cli.common import configure_logging
 
         configure_logging(env.quiet)
+    count_as_warned(env.warned_backbones)
     apply_threads(env.threads)
     tracker = Tracker(env.tracking_uri)
     tags = {

@@ -30,6 +30,7 @@ from benchmark.tracking import Tracker
 from clue_ai import __version__
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
+from clue_ai.features.backbones import random_fallback_warnings
 from clue_ai.features.store import FeatureStore
 
 log = logging.getLogger("clue_ai.bench")
@@ -252,6 +253,7 @@ class _SpecBatch:
             weights_dir=str(self.options.weights_dir.resolve()) if self.options.weights_dir else None,
             threads=self.threads,
             quiet=logging.getLogger().level >= logging.ERROR,
+            warned_backbones=random_fallback_warnings(),
             tags={**self.base_tags, "spec": self.spec, "seeds_planned": self._seeds(run)},
         )
 

@@ -248,3 +248,19 @@ def test_weights_path_loads_a_local_state_dict(tmp_path):
     torch.save({"not": torch.zeros(1)}, bad)
     with pytest.raises(ConfigError, match="cannot load resnet18 weights"):
         build_trunk(resolve_weights(BackboneSpec(name="resnet18", weights_path=str(bad))))
+
+
+def test_a_worker_does_not_repeat_the_warnings_its_driver_printed(caplog, monkeypatch):
+    """The runner hands its workers the backbones it warned about (RunEnv.warned_backbones)."""
+    monkeypatch.setattr(backbones, "_WARNED", set())
+    with caplog.at_level(logging.WARNING):
+        resolve_weights(BackboneSpec(name="alexnet", pretrained="auto"))
+    driver = backbones.random_fallback_warnings()
+    assert driver == ("alexnet",) and caplog.text.count("RANDOM backbone weights") == 1
+    monkeypatch.setattr(backbones, "_WARNED", set())  # a fresh worker process
+    backbones.count_as_warned(driver)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        resolve_weights(BackboneSpec(name="alexnet", pretrained="auto"))
+        resolve_weights(BackboneSpec(name="vgg16", pretrained="auto"))
+    assert caplog.text.count("RANDOM backbone weights") == 1 and "vgg16" in caplog.text  # only the new one

@@ -46,7 +46,7 @@ import hashlib
 import logging
 import os
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -256,6 +256,17 @@ def warn_random_fallback(name: str, looked_for: list[str]) -> None:
         name,
         " and ".join(looked_for),
     )
+
+
+def random_fallback_warnings() -> tuple[str, ...]:
+    """The backbones this process has warned about (a runner hands them to its workers)."""
+    return tuple(sorted(_WARNED))
+
+
+def count_as_warned(names: Iterable[str]) -> None:
+    """Treat ``names`` as warned about in this process: a runner's worker, whose driver printed the warning
+    already, stays quiet, so a reproduction shows it once per backbone, not once per backbone and worker."""
+    _WARNED.update(names)
 
 
 def resolve_weights(spec: BackboneSpec, weights_dir: Path | None = None, device: str = "cpu") -> ResolvedWeights:
