@@ -325,7 +325,7 @@ def markdown(results: dict[str, Any]) -> str:
         f"Machine: {results['machine']}, {results['threads']} torch threads, torch {results['torch']}; bf16 units: "
         f"{', '.join(results['cpu_bf16_units']) or 'none'} → `precision: auto` resolves to "
         f"**{results['auto_precision']}** here. Load at the start: `{results['load_start']}`; at the end: "
-        f"`{results['load_end']}` (the 2 cores are shared with other jobs; ratios are measured side by side).",
+        f"`{results['load_end']}` (every ratio is measured side by side, in this run).",
         "",
         "| limit | at the start | at the end |",
         "| --- | --- | --- |",
@@ -474,17 +474,23 @@ def target_lines(results: dict[str, Any]) -> list[str]:
         f"| {name} | {value} | {'yes' if ok else '**no**'} |"
         for (name, value), ok in zip(rows, met.values(), strict=True)
     ]
-    lines += [
-        "",
-        f"Measured under a load average of {results['load_start']} (start) / {results['load_end']} (end) on "
-        f"{os.cpu_count()} cores: the fp32 GEMM rate was {results['limits']['gemm_fp32_gflop_per_s']:.0f} GFLOP/s "
-        "and the bandwidth "
-        f"{results['limits']['stream_gb_per_s']:.1f} GB/s, against 260–324 GFLOP/s and ~21 GB/s on a quiet machine "
-        "(/work/shared/MEASUREMENTS.md). Under such load every rate, the limits included, swings between neighbouring "
-        "measurements, so the fractions above say more about the neighbours than about the code; the profiler "
-        "summaries say where the time went.",
-        "",
-    ]
+    cores = os.cpu_count() or 1
+    one_minute = [float(results[key].split()[0]) for key in ("load_start", "load_end")]
+    measured = (
+        f"Measured at a load average of {results['load_start']} (start) / {results['load_end']} (end) on {cores} "
+        f"cores: the fp32 GEMM rate was {results['limits']['gemm_fp32_gflop_per_s']:.0f} GFLOP/s and the bandwidth "
+        f"{results['limits']['stream_gb_per_s']:.1f} GB/s (quiet-machine figures: 260–324 GFLOP/s, ~21–29 GB/s, "
+        "/work/shared/MEASUREMENTS.md)."
+    )
+    if max(one_minute) > cores + 0.5:  # this process keeps the cores busy itself: more than that is other work
+        measured += (
+            " Other jobs shared the cores: every rate, the limits included, swings between neighbouring "
+            "measurements, so the fractions above say more about the neighbours than about the code; the profiler "
+            "summaries say where the time went."
+        )
+    else:
+        measured += " Nothing else ran: the load is this benchmark's own."
+    lines += ["", measured, ""]
     return lines
 
 
