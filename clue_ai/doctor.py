@@ -57,6 +57,7 @@ def device_info() -> dict[str, Any]:
     """The device the suite uses (``default_device``) and the fastest precision torch can run there."""
     import torch
 
+    from clue_ai.features.backbones import cxx_compiler
     from clue_ai.features.store import default_device
 
     device = default_device()
@@ -77,6 +78,8 @@ def device_info() -> dict[str, Any]:
             gpu_count=torch.cuda.device_count(),
             precision="bf16" if bf16 else "fp16",
             precision_reason="CUDA bf16 supported" if bf16 else "CUDA without bf16: fp16",
+            trunk="eager",
+            trunk_reason="trunk: auto runs eagerly on CUDA",
         )
         return info
     native = sorted(CPU_BF16_FLAGS & set(cpu.get("flags", "").split()))
@@ -85,6 +88,11 @@ def device_info() -> dict[str, Any]:
         info.update(precision="bf16", precision_reason=f"CPU with {', '.join(native)} (oneDNN)")
     else:
         info.update(precision="fp32", precision_reason="no native bf16 on this CPU (amx_bf16/avx512_bf16)")
+    compiler = cxx_compiler()
+    info.update(
+        trunk="compiled" if compiler else "eager",
+        trunk_reason=f"torch.compile with {compiler}" if compiler else "no C++ compiler for torch.compile ($CXX, c++)",
+    )
     return info
 
 

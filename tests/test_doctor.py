@@ -59,6 +59,7 @@ def test_reports_this_machine(here):
     if not torch.cuda.is_available():  # this project's machine: a CPU, bf16 exactly when it has native bf16
         native = CPU_BF16_FLAGS & set(cpu_info().get("flags", "").split())
         assert device["device"] == "cpu" and device["precision"] == ("bf16" if native else "fp32")
+        assert device["trunk"] == "eager"  # the tests' CXX names no compiler (conftest): trunk auto runs eagerly
 
     assert [row["backbone"] for row in report["backbones"]] == ["vgg16", "alexnet", "resnet18", "resnet101"]
     assert {row["weights"] for row in report["backbones"]} == {"random"}

@@ -49,6 +49,7 @@ def _print(report: dict[str, Any], found: list[str]) -> None:
         Text.assemble(("device ", "bold"), f"{device['device']}: {where}; precision ", (device["precision"], "bold")),
         Text(f"({device['precision_reason']}); torch CUDA build: {device['torch_cuda_build'] or 'none (CPU wheel)'}"),
     )
+    out.print(Text.assemble(("backbone trunks ", "bold"), (device["trunk"], "bold"), f" ({device['trunk_reason']})"))
 
     weights = _table("backbone weights", "backbone", "weights", "where")
     for row in report["backbones"]:
