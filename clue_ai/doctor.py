@@ -57,7 +57,7 @@ def device_info() -> dict[str, Any]:
     """The device the suite uses (``default_device``) and the fastest precision torch can run there."""
     import torch
 
-    from clue_ai.features.backbones import cxx_compiler
+    from clue_ai.features.backbones import cxx_compiler, resolve_trunk_mode
     from clue_ai.features.store import default_device
 
     device = default_device()
@@ -88,11 +88,9 @@ def device_info() -> dict[str, Any]:
         info.update(precision="bf16", precision_reason=f"CPU with {', '.join(native)} (oneDNN)")
     else:
         info.update(precision="fp32", precision_reason="no native bf16 on this CPU (amx_bf16/avx512_bf16)")
-    compiler = cxx_compiler()
-    info.update(
-        trunk="compiled" if compiler else "eager",
-        trunk_reason=f"torch.compile with {compiler}" if compiler else "no C++ compiler for torch.compile ($CXX, c++)",
-    )
+    trunk = resolve_trunk_mode("auto", device)
+    reason = f"torch.compile with {cxx_compiler()}" if trunk == "compiled" else "no C++ compiler for torch.compile"
+    info.update(trunk=trunk, trunk_reason=reason)
     return info
 
 

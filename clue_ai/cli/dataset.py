@@ -24,15 +24,24 @@ def dataset_group() -> None:
 def check(path: Path) -> None:
     """Report every problem in the dataset at PATH in one pass; exit 1 if there is any."""
     dataset = Dataset.open(path, verify=False)
+    _exit_on_problems(_checked(dataset), f"in {path}")
+    state().out.print(f"ok: {len(dataset)} episodes, fingerprint {dataset.fingerprint}", markup=False)
+
+
+def _checked(dataset: Dataset) -> list:
+    """Every problem of ``dataset``'s files, with a progress bar over its episodes."""
     with progress_bar("checking episodes", len(dataset)) as advance:
-        problems = dataset.check(progress=lambda _id: advance())
-    out = state().out
+        return dataset.check(progress=lambda _id: advance())
+
+
+def _exit_on_problems(problems: list, where: str) -> None:
+    """Print each problem and a count ``N problem(s) <where>``, then exit 1; nothing when there are none."""
     if problems:
+        out = state().out
         for problem in problems:
             out.print(str(problem), markup=False)
-        out.print(f"{len(problems)} problem(s) in {path}", markup=False)
+        out.print(f"{len(problems)} problem(s) {where}", markup=False)
         raise SystemExit(1)
-    out.print(f"ok: {len(dataset)} episodes, fingerprint {dataset.fingerprint}", markup=False)
 
 
 @dataset_group.command("finalise")
@@ -46,14 +55,9 @@ def finalise_command(path: Path) -> None:
     """
     dataset = Dataset.open(path, verify=False)
     remove_partials(dataset.root)
-    with progress_bar("checking episodes", len(dataset)) as advance:
-        problems = [p for p in dataset.check(progress=lambda _id: advance()) if p.field != "fingerprint"]
+    problems = [p for p in _checked(dataset) if p.field != "fingerprint"]
+    _exit_on_problems(problems, f"in {path}: fix them first; nothing was finalised")
     out = state().out
-    if problems:
-        for problem in problems:
-            out.print(str(problem), markup=False)
-        out.print(f"{len(problems)} problem(s) in {path}: fix them first; nothing was finalised", markup=False)
-        raise SystemExit(1)
     old = dataset.info.fingerprint
     new = finalise(dataset.root, dataset.info)
     change = "unchanged" if new == old else f"was {old or 'not finalised'}"

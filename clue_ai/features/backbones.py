@@ -181,9 +181,11 @@ def cxx_compiler() -> str | None:
 def resolve_trunk_mode(mode: TrunkMode, device: str) -> ResolvedTrunkMode:
     """``auto`` made concrete for ``device``; ``compiled`` without what inductor needs is refused."""
     kind = torch.device(device).type
-    if mode == "eager" or (mode == "auto" and (kind != "cpu" or cxx_compiler() is None)):
+    if mode == "eager" or (mode == "auto" and kind != "cpu"):
         return "eager"
     if kind == "cpu" and cxx_compiler() is None:
+        if mode == "auto":
+            return "eager"
         raise ConfigError("trunk: compiled needs a C++ compiler for torch.compile (set CXX, install g++) or use eager")
     return "compiled"
 

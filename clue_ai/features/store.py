@@ -328,27 +328,30 @@ class FeatureStore:
         Channels-last, under bf16 autocast when ``spec``'s precision resolves to bf16 on this device,
         through the compiled trunk when ``spec``'s trunk mode resolves to compiled.
         """
-        trunk = self.trunk(spec)
-        if self.trunk_mode(spec) == "compiled":
-            key = (spec, self.device, json.dumps(self.resolve(spec).provenance, sort_keys=True))
-            if key not in _COMPILED_TRUNKS:
-                _COMPILED_TRUNKS[key] = compile_trunk(trunk)
-            trunk = _COMPILED_TRUNKS[key]
         batch = torch.from_numpy(imagenet_normalize(images)).to(self.device)
         device_type = torch.device(self.device).type
         bf16 = self.precision(spec) == "bf16"
         with torch.inference_mode(), torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16):
-            try:
-                out = trunk(batch.contiguous(memory_format=torch.channels_last))
-            except Exception as error:
-                if trunk is self._trunks[spec]:
-                    raise
-                _COMPILED_TRUNKS.pop(key)
-                message = f"torch.compile of the {spec.name} trunk failed ({type(error).__name__}: {error}); "
-                raise ConfigError(message + "set the method's trunk: eager") from error
+            if self.trunk_mode(spec) == "compiled":
+                out = self._compiled_forward(spec, batch.contiguous(memory_format=torch.channels_last))
+            else:
+                out = self.trunk(spec)(batch.contiguous(memory_format=torch.channels_last))
         self.stats.forward_passes += 1
         self.stats.frames_extracted += len(images)
         return out.float().cpu().numpy()
+
+    def _compiled_forward(self, spec: BackboneSpec, batch: torch.Tensor) -> torch.Tensor:
+        """``batch`` through the process's compiled trunk of ``spec`` (compiled on first use; a failure to
+        compile is a configuration problem, named as such, and is not cached)."""
+        key = (spec, self.device, json.dumps(self.resolve(spec).provenance, sort_keys=True))
+        if key not in _COMPILED_TRUNKS:
+            _COMPILED_TRUNKS[key] = compile_trunk(self.trunk(spec))
+        try:
+            return _COMPILED_TRUNKS[key](batch)
+        except Exception as error:
+            del _COMPILED_TRUNKS[key]
+            message = f"torch.compile of the {spec.name} trunk failed ({type(error).__name__}: {error}); "
+            raise ConfigError(message + "set the method's trunk: eager") from error
 
     def mfcc(self, episodes: Sequence[Episode], preprocess: PreprocessConfig) -> list[np.ndarray]:
         """MFCC matrices ``[n_mfcc, F]`` (cached for episodes loaded from a fingerprinted dataset)."""
