@@ -113,3 +113,44 @@ def test_frame_dropout_is_inverted_dropout():
     assert out.unique().tolist() == pytest.approx([0.0, 1 / 0.6])
     assert (out > 0).float().mean().item() == pytest.approx(0.6, abs=0.01)
     assert torch.equal(drop.eval()(x), x) and torch.equal(FrameDropout(0.0).train()(x), x)
+
+
+def test_first_frame_reference_sees_only_the_change_within_an_episode():
+    """With frame_reference="first", adding a constant to every frame of an episode (another table, other
+    light) changes nothing, the standardisation statistics are taken of the changes, and the first step is 0;
+    the paper's "none" sees the shift."""
+    from clue_ai.cluenet.training import standardise
+
+    rng = np.random.default_rng(1)
+    seqs = [rng.random((t, 32), dtype=np.float32) for t in (4, 3)]
+    shifted = [s + rng.random(32, dtype=np.float32) for s in seqs]
+    outputs = {}
+    for reference in ("first", "none"):
+        torch.manual_seed(0)
+        net = ClueAINet({"frames": 32}, n_classes=3, hidden=8, frame_reference=reference).eval()
+        standardise(net, ModelInputs(frames=seqs))
+        changes = np.concatenate([s - s[:1] if reference == "first" else s for s in seqs])
+        torch.testing.assert_close(net.visual.mean, torch.from_numpy(changes.mean(axis=0)))
+        with torch.no_grad():
+            outputs[reference] = [net(**ModelInputs(frames=x).batch([0, 1], "cpu"))[0] for x in (seqs, shifted)]
+    torch.testing.assert_close(*outputs["first"])
+    assert not torch.allclose(*outputs["none"])
+    with pytest.raises(ValueError, match="frame reference"):
+        ClueAINet({"frames": 32}, n_classes=3, frame_reference="mean")
+
+
+def test_stream_dropout_zeroes_whole_streams_in_training_only_and_never_all():
+    from clue_ai.cluenet.network import StreamDropout
+
+    drop = StreamDropout(0.6).train()
+    parts = [torch.ones(2000, 3), torch.ones(2000, 5)]
+    torch.manual_seed(0)
+    out = drop(parts)
+    kept = torch.stack([o.amax(dim=1) for o in out], dim=1)  # [B, streams], 1 = kept
+    assert all(((o == 0) | (o == 1)).all() and (o.amin(dim=1) == o.amax(dim=1)).all() for o in out)
+    assert (kept.sum(dim=1) >= 1).all()  # no episode loses every stream
+    assert 0.2 < 1 - kept[:, 0].mean() < 0.28  # dropped 0.6 of the time, less the 0.36 with both dropped (restored)
+    assert all(o is p for o, p in zip(drop.eval()(parts), parts, strict=True))
+    assert StreamDropout(0.6).train()(parts[:1])[0] is parts[0]  # one stream: nothing to drop
+    with pytest.raises(ValueError, match="stream dropout"):
+        StreamDropout(1.0)

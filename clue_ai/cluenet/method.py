@@ -69,6 +69,14 @@ class ClueAIParams(BaseModel):
     trunk: TrunkMode = Field(
         "auto", description="how the backbone runs when extracting: compiled, eager, or auto (compiled where possible)"
     )
+    frame_reference: Literal["none", "first"] = Field(
+        "none",
+        description="visual features as extracted (none, the paper) or as their change since the episode's first "
+        "sampled frame (first)",
+    )
+    stream_dropout: float = Field(
+        0.0, ge=0, lt=1, description="probability of zeroing a stream's output in training (0 = the paper; ModDrop)"
+    )
     recurrent: Literal["lstm", "rnn"] = Field("lstm", description="recurrent layer of the visual stage")
     hidden: int = Field(512, ge=1, description="recurrent hidden size (r^v has 2x this with attention)")
     attention: bool = Field(True, description="self-attention over the recurrent outputs")
@@ -216,6 +224,8 @@ class ClueAI(Method):
             p.fusion_hidden,
             p.dropout,
             projection=self.projection_,
+            frame_reference=p.frame_reference,
+            stream_dropout=p.stream_dropout,
         )
 
     def _predict_proba(self, episodes: list[Episode], ctx: MethodContext) -> np.ndarray:

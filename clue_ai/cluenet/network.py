@@ -2,7 +2,9 @@
 
 Where the paper is vague, this module decides (docs/model.md lists the same choices):
 
-* **Visual stage.** The per-frame backbone features are standardised per feature with the
+* **Visual stage.** The per-frame backbone features — as extracted (the paper), or with
+  ``frame_reference="first"`` as their change since the episode's first sampled frame — are
+  standardised per feature with the
   training frames' statistics (mean, and the std floored at 10 % of the mean std over features,
   so that a feature nearly constant in training cannot explode at test time), then dropout
   (0.4) and a one-layer LSTM (or plain
@@ -41,6 +43,7 @@ from torch import nn
 AUDIO_WIDTH = 64
 PROPRIO_WIDTH = 64
 AUDIO_CHANNELS = (16, 32, 32, 64)
+FRAME_REFERENCES = ("none", "first")  # what the visual stage's features are taken relative to
 AUDIO_KERNELS = {"square": [(3, 3)] * 4, "rectangular": [(16, 4), (16, 5), (16, 4), (16, 5)]}
 
 
@@ -112,13 +115,54 @@ class FrameDropout(nn.Module):
         return x * (torch.rand_like(x) >= self.p).to(x.dtype).mul_(1.0 / (1.0 - self.p))
 
 
+class StreamDropout(nn.Module):
+    """During training, each episode's stream outputs (``r^v``, ``r^a``, ``r^p``) are each zeroed with
+    probability ``p``, never all of one episode's at once (ModDrop, Neverova et al., 2015).
+
+    Why: on a small training set the late fusion fits its training episodes through whichever stream
+    is easiest to memorise and stops learning from the others, so the fused model can score below its
+    best single stream; with streams dropped, every stream has to predict on its own as well. Not in
+    the paper (``p = 0``, the default, is the paper's model); a no-op with one stream or in eval mode.
+    """
+
+    def __init__(self, p: float):
+        super().__init__()
+        if not 0 <= p < 1:
+            raise ValueError(f"stream dropout {p} must be in [0, 1)")
+        self.p = p
+
+    def forward(self, parts: list[torch.Tensor]) -> list[torch.Tensor]:
+        if not self.training or self.p == 0 or len(parts) < 2:
+            return parts
+        keep = torch.rand(parts[0].shape[0], len(parts), device=parts[0].device) >= self.p
+        keep[~keep.any(dim=1)] = True  # an episode that would lose every stream keeps them all
+        return [part * keep[:, i : i + 1].to(part.dtype) for i, part in enumerate(parts)]
+
+
 class VisualStage(nn.Module):
-    """Per-frame features ``[B, T, D]`` (+ real lengths) → ``r^v`` and per-frame attention weights."""
+    """Per-frame features ``[B, T, D]`` (+ real lengths) → ``r^v`` and per-frame attention weights.
+
+    ``reference="first"`` feeds each frame's features as their change since the episode's first
+    sampled frame (the robot's first view of the scene), which takes out what is constant within
+    an episode (table, lighting, layout) and leaves what happened; ``"none"`` (the paper) feeds them
+    as extracted. Either way they are standardised next (:meth:`referenced` is what the statistics
+    are taken of).
+    """
 
     def __init__(
-        self, input_dim: int, hidden: int, recurrent: str, attention: bool, dropout: float, projection: str = "fp32"
+        self,
+        input_dim: int,
+        hidden: int,
+        recurrent: str,
+        attention: bool,
+        dropout: float,
+        projection: str = "fp32",
+        reference: str = "none",
     ):
         super().__init__()
+        if reference not in FRAME_REFERENCES:
+            raise ValueError(f"frame reference {reference!r} is not one of {FRAME_REFERENCES}")
+        self.reference = reference
         self.register_buffer("mean", torch.zeros(input_dim))
         self.register_buffer("std", torch.ones(input_dim))
         self.dropout = FrameDropout(dropout)
@@ -126,8 +170,12 @@ class VisualStage(nn.Module):
         self.attention = nn.Sequential(nn.Linear(hidden, hidden), nn.Tanh()) if attention else None
         self.out_dim = 2 * hidden if attention else hidden
 
+    def referenced(self, frames: torch.Tensor) -> torch.Tensor:
+        """``frames`` ``[B, T, D]`` as the recurrence sees them before standardisation."""
+        return frames - frames[:, :1] if self.reference == "first" else frames
+
     def forward(self, frames: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        hidden, last = self.recurrent(self.dropout((frames - self.mean) / self.std), lengths)
+        hidden, last = self.recurrent(self.dropout((self.referenced(frames) - self.mean) / self.std), lengths)
         if self.attention is None:
             return last, None
         weights = frame_attention(hidden, lengths)
@@ -199,7 +247,9 @@ class ClueAINet(nn.Module):
 
     ``dims`` gives the input sizes: ``frames`` (feature width D), ``audio`` ((n_mfcc, F)),
     ``proprio`` (S); a modality absent from ``dims`` has no stage. ``projection`` is the precision of
-    the LSTM's input projection (see :class:`Recurrent`).
+    the LSTM's input projection (see :class:`Recurrent`); ``frame_reference`` what the visual stage
+    feeds its recurrence (see :class:`VisualStage`); ``stream_dropout`` the probability of dropping
+    a stream's output in training (see :class:`StreamDropout`).
     """
 
     def __init__(
@@ -213,17 +263,22 @@ class ClueAINet(nn.Module):
         fusion_hidden: int = 256,
         dropout: float = 0.4,
         projection: str = "fp32",
+        frame_reference: str = "none",
+        stream_dropout: float = 0.0,
     ):
         super().__init__()
         if not dims:
             raise ValueError("ClueAINet needs at least one modality")
         frames = dims.get("frames")
         self.visual = (
-            VisualStage(frames, hidden, recurrent, attention, dropout, projection) if "frames" in dims else None
+            VisualStage(frames, hidden, recurrent, attention, dropout, projection, frame_reference)
+            if "frames" in dims
+            else None
         )
         self.auditory = AuditoryStage(*dims["audio"], audio_kernels) if "audio" in dims else None
         self.proprio = ProprioStage(dims["proprio"], dropout) if "proprio" in dims else None
         self.fused_dim = sum(s.out_dim for s in (self.visual, self.auditory, self.proprio) if s is not None)
+        self.stream_dropout = StreamDropout(stream_dropout)
         layers = [nn.Linear(self.fused_dim, fusion_hidden), nn.ReLU(), nn.Dropout(dropout)]
         self.head = nn.Sequential(*layers, nn.Linear(fusion_hidden, n_classes))
 
@@ -248,4 +303,4 @@ class ClueAINet(nn.Module):
     def forward(self, **inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Class logits ``[B, K]`` and the attention weights ``[B, T]`` (None without attention)."""
         parts, attention = self.represent(**inputs)
-        return self.head(torch.cat(list(parts.values()), dim=1)), attention
+        return self.head(torch.cat(self.stream_dropout(list(parts.values())), dim=1)), attention

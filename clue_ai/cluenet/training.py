@@ -80,7 +80,8 @@ def standardise(net: ClueAINet, inputs: ModelInputs) -> None:
     LSTM's gates; standardised, the visual stream learns whatever the backbone's weights.
     """
     if net.visual is not None:
-        frames = np.concatenate(inputs.frames)  # every real training frame
+        # every real training frame, as the recurrence sees it (relative to its episode's first, if so configured)
+        frames = np.concatenate([net.visual.referenced(torch.from_numpy(f)[None])[0].numpy() for f in inputs.frames])
         std = frames.std(axis=0, dtype=np.float64)
         net.visual.mean.copy_(torch.from_numpy(frames.mean(axis=0, dtype=np.float64)))
         net.visual.std.copy_(torch.from_numpy(np.maximum(std, VISUAL_STD_FLOOR * std.mean() + 1e-12)))

@@ -1,4 +1,4 @@
-"""The head camera: a TinyRenderer RGB-D camera above and behind the robot, looking down at the table.
+"""The head camera: a TinyRenderer RGB-D camera above and behind the robot, looking steeply down at the table.
 
 Pose, field of view and lighting are jittered per episode (from the scene's generator) so that no
 two scenes are lit or framed identically.
@@ -32,9 +32,16 @@ class HeadCamera:
 
     @classmethod
     def random(cls, client: int, rng: np.random.Generator, width: int, height: int) -> HeadCamera:
-        """A humanoid head camera: ~0.65 m above the table, just behind its edge, jittered by a few cm."""
-        eye = np.array([-0.62, 0.0, 0.66]) + rng.normal(0, [0.02, 0.025, 0.02])
-        target = np.array([0.08, 0.0, -0.05]) + rng.normal(0, [0.02, 0.02, 0.0])
+        """A humanoid head camera 0.9 m above the table and 0.4 m behind the workspace, looking down at
+        about 62°, jittered by a few cm; its field of view frames the workspace in the centred square
+        crop the backbones see.
+
+        (Until 0.1 it sat 0.66 m high and 0.62 m back, looking down at 45° with a 50–55° field of view:
+        the workspace filled a third of the crop's height and a 4 cm object covered 10 × 7 pixels of
+        the 224 × 224 input, half the area it covers now. docs/simulator.md gives the measured effect.)
+        """
+        eye = np.array([-0.40, 0.0, 0.90]) + rng.normal(0, [0.02, 0.025, 0.02])
+        target = np.array([0.07, 0.0, 0.0]) + rng.normal(0, [0.015, 0.015, 0.0])
         light = np.array([rng.uniform(-1.0, 0.6), rng.uniform(-1.0, 1.0), rng.uniform(1.5, 3.0)])
         warmth = rng.uniform(-0.08, 0.08)
         return cls(
@@ -43,7 +50,7 @@ class HeadCamera:
             height=height,
             eye=eye,
             target=target,
-            fov_deg=float(rng.uniform(50, 55)),
+            fov_deg=float(rng.uniform(41, 43)),
             light_direction=light,
             light_colour=np.clip(np.array([1 + warmth, 1.0, 1 - warmth]), 0, 1),
             ambient=float(rng.uniform(0.45, 0.65)),
