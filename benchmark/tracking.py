@@ -418,8 +418,11 @@ class Claims:
             for name in held:
                 try:
                     self.client.set_registered_model_tag(name, "heartbeat", repr(time.time()))
-                except MlflowException as error:  # the store was briefly unreachable: the next beat retries
-                    log.warning("could not refresh claim %s: %s", name, error)
+                except MlflowException as error:
+                    with self._lock:
+                        released = name not in self._held
+                    if not released:  # the store was briefly unreachable: the next beat retries
+                        log.warning("could not refresh claim %s: %s", name, error)
 
     def _delete(self, name: str) -> None:
         try:

@@ -8,6 +8,7 @@ import sys
 import time
 
 import pytest
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from benchmark.tracking import CLAIM_PREFIX, Claims, Tracker, claim_name
@@ -86,3 +87,29 @@ def test_exclusive_waits_for_the_holder(client):
     with waiter.exclusive("1", "k"):
         assert len(_claims(client)) == 1
     assert not _claims(client)
+
+
+def test_a_claim_released_while_its_heartbeat_runs_is_not_reported(client, caplog):
+    """The beat copies the held names, then refreshes them: a claim released (deleted) in between is not
+    an unreachable store and must not print a warning; a held claim that cannot be refreshed still does."""
+    claims = Claims(client, heartbeat_s=0.05)
+    released, held = claims.acquire("1", "a"), claims.acquire("1", "b")
+    refresh = client.set_registered_model_tag
+
+    def release_first(name, key, value):
+        if name == released:
+            claims.release(released)  # lands between the beat's copy and its refresh
+        elif name == held:
+            raise MlflowException("store unreachable")
+        return refresh(name, key, value)
+
+    with caplog.at_level("WARNING", logger="clue_ai.bench"):
+        client.set_registered_model_tag = release_first
+        try:
+            time.sleep(0.3)
+        finally:
+            del client.set_registered_model_tag
+            claims.close()
+    messages = [r.getMessage() for r in caplog.records]
+    assert any(held in m for m in messages)
+    assert not any(released in m for m in messages)
