@@ -119,15 +119,37 @@ def simulated_put_in():
     return sim.simulate_episode("SAFE", seed=0, task="put-in", config=config)
 
 
+def _projected(episode, position) -> tuple[float, float]:
+    """Where the simulator's head camera (as recorded in the episode's meta) sees a world point, in the
+    parser's coordinates: fractions of the centred square crop."""
+    from clue_ai.sim.camera import HeadCamera
+
+    camera = episode.meta["scene"]["camera"]
+    height, width = episode.frames.shape[1:3]
+    view = HeadCamera(
+        0, width, height, np.array(camera["eye"]), np.array(camera["target"]), camera["fov_deg"],
+        np.zeros(3), np.ones(3), 0.5, 0.5, 0.1,
+    )  # fmt: skip
+    u, v, inside = view.project(np.array(position))
+    assert inside
+    side = min(height, width)
+    return (u - (width - side) / 2) / side, (v - (height - side) / 2) / side
+
+
 def test_parses_simulated_frames(simulated_put_in):
-    """On rendered frames: the objects are found and the container's size matches. (Whether the target ends in
-    the container is no longer asked: a recording now stops at a class-independent time, often mid-task.)"""
+    """On rendered frames: every placed object is found where the simulator's camera sees it, and the
+    container's size matches. (Whether the target ends in the container is not asked: a recording stops at a
+    class-independent time, often mid-task.)"""
     episode = simulated_put_in
     size = 128
     first, last = (crop_and_resize(episode.frames[i], None, size) for i in (0, len(episode.frames) - 1))
     start, end = parse_scene(first), parse_scene(last)
-    n_placed = len(episode.meta["scene"]["objects"])
-    assert 3 <= len(start.objects) <= n_placed + 4  # + the passer-by's hand and shadow blobs the simulator adds
+    placed = episode.meta["scene"]["objects"]
+    assert len(start.objects) <= len(placed) + 4  # + the passer-by's hand and shadow blobs the simulator adds
+    for name, info in placed.items():
+        x, y = _projected(episode, info["position"])
+        distance = min(np.hypot(o.x - x, o.y - y) for o in start.objects)
+        assert distance < 0.05, f"{name}: nothing parsed within {distance:.3f} of where the camera sees it"
     container_px = episode.meta["visible_px"]["container"][0]
     side = min(episode.frames.shape[1:3])  # the default crop: the centred square
     largest = max(o.area for o in start.objects)
