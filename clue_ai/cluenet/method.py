@@ -27,7 +27,7 @@ from sklearn.metrics import f1_score
 from sklearn.model_selection import train_test_split
 
 from clue_ai.cluenet import training
-from clue_ai.cluenet.network import ClueAINet
+from clue_ai.cluenet.network import ClueAINet, FrameReference
 from clue_ai.cluenet.training import ModelInputs, TrainConfig, predict, seeded, standardise
 from clue_ai.data.episode import MODALITIES, Episode
 from clue_ai.errors import ConfigError
@@ -69,7 +69,7 @@ class ClueAIParams(BaseModel):
     trunk: TrunkMode = Field(
         "auto", description="how the backbone runs when extracting: compiled, eager, or auto (compiled where possible)"
     )
-    frame_reference: Literal["none", "first"] = Field(
+    frame_reference: FrameReference = Field(
         "none",
         description="visual features as extracted (none, the paper) or as their change since the episode's first "
         "sampled frame (first)",

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Literal, get_args
 
 import torch
 from torch import nn
@@ -43,7 +44,8 @@ from torch import nn
 AUDIO_WIDTH = 64
 PROPRIO_WIDTH = 64
 AUDIO_CHANNELS = (16, 32, 32, 64)
-FRAME_REFERENCES = ("none", "first")  # what the visual stage's features are taken relative to
+FrameReference = Literal["none", "first"]  # what the visual stage's features are taken relative to
+FRAME_REFERENCES: tuple[str, ...] = get_args(FrameReference)
 AUDIO_KERNELS = {"square": [(3, 3)] * 4, "rectangular": [(16, 4), (16, 5), (16, 4), (16, 5)]}
 
 
@@ -157,7 +159,7 @@ class VisualStage(nn.Module):
         attention: bool,
         dropout: float,
         projection: str = "fp32",
-        reference: str = "none",
+        reference: FrameReference = "none",
     ):
         super().__init__()
         if reference not in FRAME_REFERENCES:
@@ -263,7 +265,7 @@ class ClueAINet(nn.Module):
         fusion_hidden: int = 256,
         dropout: float = 0.4,
         projection: str = "fp32",
-        frame_reference: str = "none",
+        frame_reference: FrameReference = "none",
         stream_dropout: float = 0.0,
     ):
         super().__init__()
