@@ -44,6 +44,8 @@ class BenchOptions(Resources):
 
         if self.scheduler and self.executor != "dask":
             raise ConfigError("--scheduler needs --executor dask")
+        if Path(self.profile).suffix in (".yaml", ".yml"):  # runs are tagged with it: one name for one file
+            self.profile = str(Path(self.profile).resolve())
 
     @property
     def resolved_tracking_uri(self) -> str:

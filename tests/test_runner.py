@@ -55,7 +55,7 @@ def tiny_setup(tmp_path_factory) -> dict[str, Path]:
         "outputs": [
             {"kind": "table", "name": "tiny_table", "metrics": ["precision", "recall", "f1"]},
             {"kind": "confusion", "name": "tiny_confusion"},
-            {"kind": "noise_bars", "name": "tiny_noise", "variants": ["four components"]},
+            {"kind": "noise_bars", "name": "tiny_noise", "variants": ["four components", "two components"]},
             {"kind": "metric_bars", "name": "tiny_bars"},
         ],
     }
@@ -140,14 +140,44 @@ def test_tiny_reproduction_through_mlflow_server(tiny_setup, mlflow_server, tmp_
         )
         assert rendered.exit_code == 0, rendered.output
         outputs.append(out)
-    for table in ("tiny_table.md", "tiny_table.csv", "tiny_table.tex", "tiny_noise.md"):
+    for table in (
+        "tiny_table.md",
+        "tiny_table.csv",
+        "tiny_table.tex",
+        "tiny_noise.md",
+        "tiny_noise_two_components.csv",
+    ):
         assert (outputs[0] / "tables" / table).read_text() == (outputs[1] / "tables" / table).read_text()
     for figure in ("tiny_confusion.png", "tiny_noise.png", "tiny_bars.png"):
         assert (outputs[0] / "figures" / figure).stat().st_size > 1000
     table = (outputs[0] / "tables" / "tiny_table.md").read_text()
     assert "two components" in table and "2/2" in table
+    for name, variant in (("tiny_noise", "four components"), ("tiny_noise_two_components", "two components")):
+        noise = (outputs[0] / "tables" / f"{name}.md").read_text()  # each variant's levels against its own p = 0
+        assert "| p = 0.0 |" in noise and "| p = 0.5 |" in noise and noise.count("| reference |") == 1
+        assert f"({variant})" in (outputs[0] / "tables" / f"{name}.tex").read_text()
     index = (outputs[0] / "README.md").read_text()
     assert "Tiny IPCA-HMM comparison" in index and "simulated" in index
+
+
+def test_render_names_a_profile_file_one_way_and_warns_when_none_of_the_runs_are_its(
+    tiny_setup, mlflow_server, tmp_path, monkeypatch
+):
+    runner = CliRunner()
+    recorded = runner.invoke(
+        main, ["--quiet", "bench", "run", str(tiny_setup["spec"]), *_args(tiny_setup, mlflow_server)]
+    )
+    assert recorded.exit_code == 0, recorded.output
+    monkeypatch.chdir(tiny_setup["root"])  # the same profile file, now given by a relative path
+    relative = [a if a != str(tiny_setup["profile"]) else "profile.yaml" for a in _args(tiny_setup, mlflow_server)]
+    same = runner.invoke(main, ["bench", "render", str(tiny_setup["spec"]), "--out", str(tmp_path / "a"), *relative])
+    assert same.exit_code == 0 and "4/4 runs recorded" in (tmp_path / "a" / "README.md").read_text()
+    assert "no runs recorded" not in same.stderr
+    (tmp_path / "other.yaml").write_text(tiny_setup["profile"].read_text())
+    other = [a if a != "profile.yaml" else str(tmp_path / "other.yaml") for a in relative]
+    empty = runner.invoke(main, ["bench", "render", str(tiny_setup["spec"]), "--out", str(tmp_path / "b"), *other])
+    assert empty.exit_code == 0 and "0/0 runs recorded" in (tmp_path / "b" / "README.md").read_text()
+    assert "tiny_hmm: no runs recorded under profile" in empty.stderr and str(tiny_setup["profile"]) in empty.stderr
 
 
 def test_same_config_in_another_spec_is_copied_not_rerun(tiny_setup, mlflow_server, tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import matplotlib
 
@@ -59,16 +60,30 @@ def confusion_grid_png(matrices: Mapping[str, np.ndarray], classes: Sequence[str
     return _png(fig)
 
 
-def noise_bars_png(
-    levels: Sequence[float], f1: Sequence[MeanStd], cis: Sequence[tuple[float, float]], title: str
-) -> bytes:
-    """F-score (mean over seeds) per pixel-dropout probability with the pooled F-score's 95 % CI (percent)."""
+@dataclass(frozen=True)
+class NoiseSeries:
+    """One variant's noise sweep: F-score (mean over seeds) per level and the pooled 95 % CI (percent)."""
+
+    levels: Sequence[float]
+    f1: Sequence[MeanStd]
+    cis: Sequence[tuple[float, float]]
+
+
+def noise_bars_png(series: Mapping[str, NoiseSeries], title: str) -> bytes:
+    """F-score per pixel-dropout probability, one bar per variant and level, with 95 % CIs as error bars."""
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
-    means = np.array([100 * v.mean for v in f1])
-    low = np.array([lo for lo, _ in cis])
-    high = np.array([hi for _, hi in cis])
-    errors = np.clip(np.vstack([means - low, high - means]), 0, None)
-    ax.bar([f"{p:.1f}" for p in levels], means, yerr=errors, capsize=3, color="0.45", label="mean over seeds, 95 % CI")
+    levels = sorted({p for s in series.values() for p in s.levels})
+    width = 0.8 / len(series)
+    shades = np.linspace(0.45, 0.75, len(series)) if len(series) > 1 else [0.45]
+    for k, (label, s) in enumerate(series.items()):
+        x = np.array([levels.index(p) for p in s.levels]) + (k - (len(series) - 1) / 2) * width
+        means = np.array([100 * v.mean for v in s.f1])
+        low = np.array([lo for lo, _ in s.cis])
+        high = np.array([hi for _, hi in s.cis])
+        errors = np.clip(np.vstack([means - low, high - means]), 0, None)
+        name = label if len(series) > 1 else "mean over seeds"
+        ax.bar(x, means, width, yerr=errors, capsize=3, color=str(shades[k]), label=f"{name}, 95 % CI")
+    ax.set_xticks(range(len(levels)), [f"{p:.1f}" for p in levels])
     ax.legend(fontsize=8, loc="upper right")
     ax.set_xlabel("pixel-dropout probability on test images")
     ax.set_ylabel("F-score (%)")

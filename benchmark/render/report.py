@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import io
 import json
+import logging
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -23,12 +25,20 @@ import numpy as np
 import yaml
 
 from benchmark.records import noise_key
-from benchmark.render.figures import confusion_grid_png, gradcam_png, metric_bars_png, noise_bars_png
+from benchmark.render.figures import (
+    NoiseSeries,
+    confusion_grid_png,
+    gradcam_png,
+    metric_bars_png,
+    noise_bars_png,
+)
 from benchmark.render.stats import Predictions, parse_predictions, table_stats
 from benchmark.render.tables import Table, TableRow, significance_note, to_csv, to_latex, to_markdown
 from benchmark.spec import Output, Spec
 from benchmark.tracking import Tracker
 from clue_ai.metrics import MeanStd, aggregate, mean_confusion
+
+logger = logging.getLogger(__name__)
 
 PAPER_FILE = Path(__file__).resolve().parents[1] / "paper_results.yaml"
 
@@ -180,31 +190,44 @@ def _render_confusion(rec: _Recorded, output: Output, labels: list[str]) -> str:
 
 
 def _render_noise(rec: _Recorded, output: Output, labels: list[str]) -> str:
-    """One row per pixel-dropout level of the first variant, each compared with p = 0 on the same episodes."""
-    label = labels[0]
-    levels = rec.noise_levels(label)
-    values = _aggregate(rec.grouped[label], [f"{noise_key(p)}/f1" for p in levels])
-    if not values:
+    """Per variant, one row per pixel-dropout level, each compared with that variant's p = 0 on the same episodes.
+
+    The first variant's table is ``<name>`` (it carries the paper's values); each further variant's is
+    ``<name>_<label slug>``, with its own Holm family. The figure draws every variant's bars side by side.
+    """
+    blocks, series = [], {}
+    for k, label in enumerate(labels):
+        levels = rec.noise_levels(label)
+        values = _aggregate(rec.grouped[label], [f"{noise_key(p)}/f1" for p in levels])
+        if not values:
+            continue
+        names = [f"p = {p:.1f}" for p in levels]
+        statistics = table_stats({n: rec.predictions(label, p) for n, p in zip(names, levels, strict=True)}, names[0])
+        points = rec.paper.get("figures", {}).get(output.paper or "", {}).get("points", {}) if k == 0 else {}
+        rows = [
+            TableRow(
+                name,
+                {"f1": values[f"{noise_key(p)}/f1"]},
+                {m: tuple(v) for m, v in points.get(f"{p:.1f}", {}).items()},
+                len(rec.grouped[label]),
+                rec.seeds_expected(label),
+                statistics.get(name),
+            )
+            for name, p in zip(names, levels, strict=True)
+        ]
+        table_name = output.name if k == 0 else f"{output.name}_{_slug(label)}"
+        blocks.append(_write_table(rec, Table(table_name, f"{rec.spec.title} ({label})", ["f1"], rows)))
+        cis = [(100 * r.stats.ci_low, 100 * r.stats.ci_high) if r.stats else (np.nan, np.nan) for r in rows]
+        series[label] = NoiseSeries(levels, [r.ours["f1"] for r in rows], cis)
+    if not series:
         return ""
-    names = [f"p = {p:.1f}" for p in levels]
-    statistics = table_stats({n: rec.predictions(label, p) for n, p in zip(names, levels, strict=True)}, names[0])
-    points = rec.paper.get("figures", {}).get(output.paper or "", {}).get("points", {})
-    rows = [
-        TableRow(
-            name,
-            {"f1": values[f"{noise_key(p)}/f1"]},
-            {m: tuple(v) for m, v in points.get(f"{p:.1f}", {}).items()},
-            len(rec.grouped[label]),
-            rec.seeds_expected(label),
-            statistics.get(name),
-        )
-        for name, p in zip(names, levels, strict=True)
-    ]
-    title = f"{rec.spec.title} ({label})"
-    block = _write_table(rec, Table(output.name, title, ["f1"], rows))
-    cis = [(100 * r.stats.ci_low, 100 * r.stats.ci_high) if r.stats else (np.nan, np.nan) for r in rows]
-    figure = rec.figure(output, noise_bars_png(levels, [r.ours["f1"] for r in rows], cis, title), rec.spec.title)
-    return figure + "\n" + block
+    figure = rec.figure(output, noise_bars_png(series, rec.spec.title), rec.spec.title)
+    return figure + "\n" + "\n".join(blocks)
+
+
+def _slug(label: str) -> str:
+    """A variant label as a file-name part: ``v + att`` → ``v_att``."""
+    return re.sub(r"[^a-z0-9]+", "_", label.lower()).strip("_") or "variant"
 
 
 def _render_bars(rec: _Recorded, output: Output, labels: list[str]) -> str:
@@ -241,6 +264,11 @@ def render_spec(spec: Spec, tracker: Tracker, profile: str, paper: dict[str, Any
     rec = _Recorded(spec, grouped, planned, tracker, paper, out, report)
     report.seeds_expected = sum(planned.values())
     report.seeds_found = sum(len(runs) for runs in grouped.values())
+    if not report.seeds_found:
+        others = sorted({r.data.tags.get("profile", "?") for r in tracker.finished_runs(spec.name)})
+        if others:  # a mistyped --profile would otherwise render an empty report without a word
+            recorded = ", ".join(repr(o) for o in others)
+            logger.warning("%s: no runs recorded under profile %r; its runs are under %s", spec.name, profile, recorded)
     for runs in grouped.values():
         for run in runs:
             report.fingerprints.add(run.data.tags.get("dataset_fingerprint", "?"))
