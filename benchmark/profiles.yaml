@@ -12,16 +12,18 @@ quick:
     A reduced setting for a 2-core CPU that still resolves differences: 10 episodes per class filmed
     at 320×240 (the same view as 640×480 — frames are centre-cropped and scaled to 224×224 either
     way — at a quarter of the rendering cost), half of them tested, 3 seeds: every row of every
-    table pools 3 × 35 = 105 test predictions (the paper's 10 seeds × 50 = 500). CLUE-AI trains 12
-    epochs at lr 1e-3 in batches of 4 (about 9 optimiser steps an epoch instead of the paper's 13 ×
-    40 steps at 1e-4, which do not train in 12 epochs), with the LSTM's input projection in bf16 where
-    the CPU has bf16 units (fp32 master weights and Adam state); the paper's lr 1e-4, batch 16 and fp32
-    stay the defaults everywhere else. Three choices make the visual stream learn from random backbone
-    weights and 35 training episodes (docs/benchmark.md measures each): backbone maps average-pooled to
-    one value per channel (pooling: avg; VGG16 512 instead of 25 088 features), visual features taken as
-    their change since the episode's first frame (frame_reference: first), and each stream's output
-    dropped with probability 0.3 in training (stream_dropout), so that the fusion learns from every
-    stream and not only from the one it memorises first. The backbones run eagerly (trunk: eager): compiling a trunk costs
+    table pools 3 × 35 = 105 test predictions (the paper's 10 seeds × 50 = 500). CLUE-AI trains 30
+    epochs at lr 5e-4 in batches of 4 with a 256-unit LSTM (the paper: 40 epochs of 13 steps at 1e-4,
+    512 units; with 35 training episodes, 12 epochs at 1e-3 with 512 units left the fused model below
+    the gripper stream alone, and 30 epochs with 512 units do not fit the demo's 20 minutes), with the
+    LSTM's input projection in bf16 where the CPU has bf16 units (fp32 master weights and Adam state);
+    the paper's lr 1e-4, batch 16, 512 units and fp32 stay the defaults everywhere else. Three choices
+    make the visual stream learn from random backbone weights and 35 training episodes
+    (docs/benchmark.md measures each): backbone maps average-pooled to one value per channel (pooling:
+    avg; VGG16 512 instead of 25 088 features), visual features taken as their change since the
+    episode's first frame (frame_reference: first), and each stream's output dropped with probability
+    0.3 in training (stream_dropout), so that the fusion learns from every stream and not only from
+    the one it memorises first. The backbones run eagerly (trunk: eager): compiling a trunk costs
     15–30 s per worker and backbone, more than it saves on this profile's few thousand frames. The
     noise sweep tests every other level of the paper's (p = 0, 0.2, …, 0.8): each noisy level
     re-extracts every test frame.
@@ -30,8 +32,8 @@ quick:
   test_noise: [0.0, 0.2, 0.4, 0.6, 0.8]
   params:
     clue-ai:
-      {epochs: 12, lr: 0.001, batch_size: 4, projection: auto, trunk: eager, pooling: avg, frame_reference: first,
-       stream_dropout: 0.3}
+      {epochs: 30, lr: 0.0005, hidden: 256, batch_size: 4, projection: auto, trunk: eager, pooling: avg,
+       frame_reference: first, stream_dropout: 0.3}
     violet-lstm: {epochs: 40}
     ipca-hmm: {audio_params: {epochs: 12, lr: 0.001, batch_size: 4}}
   datasets:
