@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 from sklearn.metrics import f1_score
 
-from benchmark.render.stats import Predictions, f1_interval, holm, paired_p_value, parse_predictions, table_stats
+from benchmark.render.stats import (
+    Predictions,
+    chance_f1,
+    f1_interval,
+    holm,
+    paired_p_value,
+    parse_predictions,
+    table_stats,
+)
 
 
 def _rows(accuracy: float, seed: int, n: int = 120, classes: int = 7) -> Predictions:
@@ -53,3 +61,14 @@ def test_predictions_are_read_from_the_runs_csv():
     rows = parse_predictions({0: csv, 1: csv}, ["A", "B"])
     assert len(rows) == 4 and rows.keys[2] == (1, "e1") and rows.predicted.tolist() == [0, 0, 0, 0]
     assert parse_predictions({0: csv}, ["A", "B"], noise_p=0.5).predicted.tolist() == [1]
+
+
+def test_chance_f1_is_what_uniform_guessing_scores():
+    rng = np.random.default_rng(0)
+    assert chance_f1(np.repeat(np.arange(7), 5), 7) == pytest.approx(1 / 7)  # balanced: 1/K
+    truth = np.r_[np.zeros(40_000, dtype=np.int64), rng.integers(1, 4, 60_000)]  # imbalanced, one class absent
+    guessed = f1_score(truth, rng.integers(0, 5, len(truth)), average="weighted", labels=range(5))
+    assert chance_f1(truth, 5) == pytest.approx(guessed, abs=0.005)
+    balanced = np.repeat(np.arange(7), 1000)
+    constant = f1_score(balanced, np.zeros_like(balanced), average="weighted", zero_division=0)
+    assert constant == pytest.approx(2 / (7 * 8)) and constant < chance_f1(balanced, 7)

@@ -69,8 +69,9 @@ class NoiseSeries:
     cis: Sequence[tuple[float, float]]
 
 
-def noise_bars_png(series: Mapping[str, NoiseSeries], title: str) -> bytes:
-    """F-score per pixel-dropout probability, one bar per variant and level, with 95 % CIs as error bars."""
+def noise_bars_png(series: Mapping[str, NoiseSeries], title: str, chance: float | None = None) -> bytes:
+    """F-score per pixel-dropout probability, one bar per variant and level, with 95 % CIs as error bars, and
+    the F-score of guessing uniformly (``chance``, 0..1) as a dashed line."""
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     levels = sorted({p for s in series.values() for p in s.levels})
     width = 0.8 / len(series)
@@ -84,6 +85,8 @@ def noise_bars_png(series: Mapping[str, NoiseSeries], title: str) -> bytes:
         name = label if len(series) > 1 else "mean over seeds"
         ax.bar(x, means, width, yerr=errors, capsize=3, color=str(shades[k]), label=f"{name}, 95 % CI")
     ax.set_xticks(range(len(levels)), [f"{p:.1f}" for p in levels])
+    if chance is not None:
+        ax.axhline(100 * chance, color="0.2", linestyle="--", linewidth=0.8, label="chance (uniform guess)")
     ax.legend(fontsize=8, loc="upper right")
     ax.set_xlabel("pixel-dropout probability on test images")
     ax.set_ylabel("F-score (%)")

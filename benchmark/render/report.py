@@ -32,7 +32,7 @@ from benchmark.render.figures import (
     metric_bars_png,
     noise_bars_png,
 )
-from benchmark.render.stats import Predictions, parse_predictions, table_stats
+from benchmark.render.stats import Predictions, chance_f1, parse_predictions, table_stats
 from benchmark.render.tables import Table, TableRow, significance_note, to_csv, to_latex, to_markdown
 from benchmark.spec import Output, Spec
 from benchmark.tracking import Tracker
@@ -216,12 +216,15 @@ def _render_noise(rec: _Recorded, output: Output, labels: list[str]) -> str:
             for name, p in zip(names, levels, strict=True)
         ]
         table_name = output.name if k == 0 else f"{output.name}_{_slug(label)}"
-        blocks.append(_write_table(rec, Table(table_name, f"{rec.spec.title} ({label})", ["f1"], rows)))
+        caption = f"**{label}**, table `{table_name}`:\n\n"  # markdown tables carry no title of their own
+        blocks.append(caption + _write_table(rec, Table(table_name, f"{rec.spec.title} ({label})", ["f1"], rows)))
         cis = [(100 * r.stats.ci_low, 100 * r.stats.ci_high) if r.stats else (np.nan, np.nan) for r in rows]
         series[label] = NoiseSeries(levels, [r.ours["f1"] for r in rows], cis)
     if not series:
         return ""
-    figure = rec.figure(output, noise_bars_png(series, rec.spec.title), rec.spec.title)
+    clean = rec.predictions(next(iter(series)))
+    chance = chance_f1(clean.truth, clean.n_classes) if len(clean) else None
+    figure = rec.figure(output, noise_bars_png(series, rec.spec.title, chance), rec.spec.title)
     return figure + "\n" + "\n".join(blocks)
 
 

@@ -77,6 +77,17 @@ def weighted_f1(truth: np.ndarray, predicted: np.ndarray, n_classes: int) -> flo
     return float((f1 * support).sum() / max(support.sum(), 1))
 
 
+def chance_f1(truth: np.ndarray, n_classes: int) -> float:
+    """The weighted F1 a uniform random guess tends to on these labels (many predictions).
+
+    A class of share ``s`` is then predicted a ``1/K`` share of the time, with recall ``1/K`` and precision
+    ``s``: its F1 is ``2 s / (1 + s K)``. Balanced classes give ``1/K`` (14.3 % for seven), and a constant
+    prediction there scores ``2 / (K (K + 1))`` (3.6 %): a row far below chance has stopped guessing.
+    """
+    share = np.bincount(truth, minlength=n_classes) / max(len(truth), 1)
+    return float((share * 2 * share / (1 + share * n_classes)).sum())
+
+
 def f1_interval(predictions: Predictions) -> tuple[float, float, float]:
     """(pooled F1, CI low, CI high); a degenerate sample gives a zero-width interval."""
     point = weighted_f1(predictions.truth, predictions.predicted, predictions.n_classes)
