@@ -133,6 +133,11 @@ class ClueAI(Method):
     def _store(self, ctx: MethodContext) -> FeatureStore:
         return ctx.features if ctx.features is not None else FeatureStore(default_cache_dir(), device=ctx.device)
 
+    def _projection(self, store: FeatureStore) -> str:
+        """The LSTM input projection's precision, resolved for the store's device: the one place both the
+        training (``_fit``) and the run's identity (:meth:`resolved_weights`) take it from."""
+        return resolve_precision(self.params.projection, store.device)
+
     def _check_weights(self, store: FeatureStore) -> None:
         """Resolve the backbone weights; once fitted, insist on the very weights the model was trained on."""
         identity = store.resolve(self.params.backbone_spec()).identity
@@ -205,7 +210,7 @@ class ClueAI(Method):
             if ctx.report is not None:
                 ctx.report(epoch, value)
 
-        self.projection_ = resolve_precision(p.projection, ctx.device)
+        self.projection_ = self._projection(store)
         with seeded(ctx.seed), ctx.progress("training clue-ai", p.epochs) as advance:
             self.network = self._build().to(ctx.device)
             standardise(self.network, inputs)
@@ -282,9 +287,8 @@ class ClueAI(Method):
         store = features if features is not None else FeatureStore(default_cache_dir())
         spec = self.params.backbone_spec()
         # how the features were computed and the input projection's precision decide the results too
-        projection = resolve_precision(self.params.projection, store.device)
-        extraction = {"precision": store.precision(spec), "trunk": store.trunk_mode(spec), "projection": projection}
-        return {**store.resolve(spec).identity, **extraction}
+        extraction = {"precision": store.precision(spec), "trunk": store.trunk_mode(spec)}
+        return {**store.resolve(spec).identity, **extraction, "projection": self._projection(store)}
 
     @classmethod
     def search_space(cls, trial: Any) -> dict[str, Any]:
