@@ -94,3 +94,14 @@ def test_the_dry_run_writes_a_marked_report(tmp_path):
     for phase in ("simulation", "extraction", "training", "evaluation", "rendering"):
         assert f"| {phase} |" in text
     assert "projected whole paper profile" in text and "2 runs executed" in text
+
+
+def test_a_partial_perf_run_refuses_to_drop_what_an_earlier_run_measured(tmp_path, capsys):
+    from benchmark.perf.model import main
+
+    (tmp_path / "perf.json").write_text('{"backbones": [], "job": {"runs": 0}}')
+    with pytest.raises(SystemExit) as stopped:  # before measuring anything
+        main(["--sections", "job", "--out", str(tmp_path)])
+    assert stopped.value.code == 2
+    assert "holds the sections ['extraction'] of an earlier run" in capsys.readouterr().err
+    assert (tmp_path / "perf.json").read_text() == '{"backbones": [], "job": {"runs": 0}}'

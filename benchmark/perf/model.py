@@ -67,6 +67,19 @@ from clue_ai.preprocess import PreprocessConfig
 
 ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 << 30)}  # as in noxfile.py
 SECTIONS = ("extraction", "training", "store", "f1", "job")
+SECTION_RESULTS = {"extraction": "backbones", "training": "training", "store": "store", "f1": "f1", "job": "job"}
+"""The key of each section's results in ``perf.json``."""
+
+
+def sections_it_would_drop(out: Path, sections: list[str]) -> list[str]:
+    """The sections of an earlier report in ``out`` that a run of only ``sections`` would overwrite unmeasured."""
+    try:
+        earlier = json.loads((out / "perf.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return []
+    return [name for name, key in SECTION_RESULTS.items() if key in earlier and name not in sections]
+
+
 TARGETS = {"vgg16_bf16_fraction": 0.80, "vgg16_bf16_frames_per_s": 25.0, "step_over_roofline": 1.5}
 
 
@@ -535,6 +548,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     unknown = sorted(set(sections) - set(SECTIONS))
     if unknown:
         parser.error(f"unknown sections {unknown}; choose from {list(SECTIONS)}")
+    dropped = sections_it_would_drop(args.out, sections)
+    if dropped:  # a partial run must not lose what an earlier one measured
+        parser.error(
+            f"{args.out / 'perf.json'} holds the sections {dropped} of an earlier run, which this run would drop: "
+            "measure them too (--sections) or write elsewhere (--out DIR)"
+        )
     results: dict[str, Any] = {
         "machine": platform.processor() or platform.machine(),
         "threads": torch.get_num_threads(),
