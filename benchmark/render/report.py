@@ -195,14 +195,17 @@ def _render_noise(rec: _Recorded, output: Output, labels: list[str]) -> str:
     The first variant's table is ``<name>`` (it carries the paper's values); each further variant's is
     ``<name>_<label slug>``, with its own Holm family. The figure draws every variant's bars side by side.
     """
-    blocks, series = [], {}
+    blocks, series, clean = [], {}, None
     for k, label in enumerate(labels):
         levels = rec.noise_levels(label)
         values = _aggregate(rec.grouped[label], [f"{noise_key(p)}/f1" for p in levels])
         if not values:
             continue
         names = [f"p = {p:.1f}" for p in levels]
-        statistics = table_stats({n: rec.predictions(label, p) for n, p in zip(names, levels, strict=True)}, names[0])
+        by_level = {n: rec.predictions(label, p) for n, p in zip(names, levels, strict=True)}
+        if clean is None:  # the first drawn variant's noise-free predictions give chance
+            clean = by_level[names[0]]
+        statistics = table_stats(by_level, names[0])
         points = rec.paper.get("figures", {}).get(output.paper or "", {}).get("points", {}) if k == 0 else {}
         rows = [
             TableRow(
@@ -222,7 +225,6 @@ def _render_noise(rec: _Recorded, output: Output, labels: list[str]) -> str:
         series[label] = NoiseSeries(levels, [r.ours["f1"] for r in rows], cis)
     if not series:
         return ""
-    clean = rec.predictions(next(iter(series)))
     chance = chance_f1(clean.truth, clean.n_classes) if len(clean) else None
     figure = rec.figure(output, noise_bars_png(series, rec.spec.title, chance), rec.spec.title)
     return figure + "\n" + "\n".join(blocks)
