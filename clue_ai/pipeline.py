@@ -17,8 +17,9 @@ cross-validation folds), ``clue-ai train`` and ``clue-ai evaluate`` — so they 
   class's probability is the sum of its model classes' probabilities.
 
 Timing: ``fit_seconds`` is the whole ``fit``; ``extract_seconds`` the part the feature store spent
-running the frozen backbone for features not yet cached; ``train_seconds`` the difference (what
-the paper's time table measures). Each evaluation's ``seconds`` is ``predict_proba`` with
+computing features not yet cached (the frozen backbone on frames, MFCCs on audio); ``train_seconds``
+the difference (what the paper's time table measures), so it does not depend on which run happened
+to be the first to need a feature. Each evaluation's ``seconds`` is ``predict_proba`` with
 extraction excluded.
 """
 

@@ -7,6 +7,7 @@ import logging
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -139,6 +140,26 @@ def test_mfcc_is_cached(tmp_path, episodes):
     again = second.mfcc(episodes, PRE)
     assert second.stats.mfcc_computed == 0 and second.stats.mfcc_hits == 3
     np.testing.assert_array_equal(first[1], again[1])
+
+
+def test_computing_mfccs_counts_as_extraction_so_timings_do_not_depend_on_run_order(tmp_path, episodes, monkeypatch):
+    """The first run to need an episode's MFCCs pays for them: that time is extraction, not training."""
+    from clue_ai.features import store as store_module
+
+    def slow_mfcc(episode, preprocess):
+        time.sleep(0.05)
+        return np.zeros((preprocess.n_mfcc, preprocess.mfcc_frames), dtype=np.float32)
+
+    monkeypatch.setattr(store_module, "mfcc_features", slow_mfcc)
+    store = FeatureStore(tmp_path / "fs")
+    store.mfcc(episodes, PRE)
+    assert store.stats.extract_seconds >= 0.05 * len(episodes)
+    store.reset_stats()
+    store.mfcc(episodes, PRE)  # cached now
+    assert store.stats.mfcc_hits == len(episodes) and store.stats.extract_seconds < 0.05
+    in_memory = [make_episode("loose", "SAFE", seed=0, n_frames=4)]  # no fingerprint: computed every time
+    store.mfcc(in_memory, PRE)
+    assert store.stats.extract_seconds >= 0.05
 
 
 WORKER = textwrap.dedent(

@@ -1,7 +1,7 @@
 """Where a whole reproduction's time goes, phase by phase, from the MLflow records of its runs.
 
-Every executed seed run logs ``fit_seconds`` = ``extract_seconds`` (the backbone on frames not yet in
-the store) + ``train_seconds``, and ``test_seconds`` (clean-test prediction, extraction excluded);
+Every executed seed run logs ``fit_seconds`` = ``extract_seconds`` (the backbone on frames and the MFCCs
+not yet in the store) + ``train_seconds``, and ``test_seconds`` (clean-test prediction, extraction excluded);
 its MLflow start and end times give its whole duration. The phases:
 
 * **extraction**: Σ ``extract_seconds`` (training-set features; test-set features extracted during

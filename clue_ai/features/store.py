@@ -95,7 +95,7 @@ class StoreStats:
     cache_hits: int = 0  # frame entries read from disk
     mfcc_computed: int = 0
     mfcc_hits: int = 0
-    extract_seconds: float = 0.0  # wall time spent on missing frames: decode, crop, backbone, write
+    extract_seconds: float = 0.0  # wall time computing what was not cached: frames (decode, crop, backbone), MFCCs
     corrupt_entries: int = 0  # entries whose checksum or format failed on read (then recomputed)
 
 
@@ -359,8 +359,7 @@ class FeatureStore:
         out = []
         for episode in episodes:
             if not episode.dataset_fingerprint:
-                self.stats.mfcc_computed += 1
-                out.append(mfcc_features(episode, preprocess))
+                out.append(self._compute_mfcc(episode, preprocess))
                 continue
             key = {
                 "kind": "mfcc",
@@ -372,13 +371,22 @@ class FeatureStore:
             path = self._context_dir("mfcc", key) / f"{_episode_dir(episode.id)}{ENTRY_SUFFIX}"
             cached = self._read(path)
             if cached is None:
-                cached = mfcc_features(episode, preprocess)
+                cached = self._compute_mfcc(episode, preprocess)
                 write_entry(path, cached)
-                self.stats.mfcc_computed += 1
             else:
                 self.stats.mfcc_hits += 1
             out.append(cached)
         return out
+
+    def _compute_mfcc(self, episode: Episode, preprocess: PreprocessConfig) -> np.ndarray:
+        """One episode's MFCCs, timed as extraction: a run's training and test times must not depend on
+        whether it happened to be the first to need an episode's MFCCs (librosa's first call in a
+        process also compiles its numba kernels)."""
+        started = time.perf_counter()
+        features = mfcc_features(episode, preprocess)
+        self.stats.mfcc_computed += 1
+        self.stats.extract_seconds += time.perf_counter() - started
+        return features
 
     def stats_dict(self) -> dict[str, float]:
         return asdict(self.stats)
