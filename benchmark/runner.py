@@ -149,6 +149,8 @@ def run_specs(
         "clue_ai_version": __version__,
         "profile": options.profile,
         "device": options.device,
+        # runs executing side by side: the conditions a run's timings were taken in
+        "workers": "dask" if options.executor == "dask" else str(max(options.workers, 1)),
     }
     threads = options.threads or default_threads(options.workers)
     pending_total = 0

@@ -1,11 +1,14 @@
-"""The tables' statistics: weighted F1, bootstrap CI, paired approximate-randomisation test, Holm."""
+"""The tables' statistics: weighted F1, bootstrap CI, paired approximate-randomisation test, Holm; timing notes."""
 
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from sklearn.metrics import f1_score
 
+from benchmark.render.report import timing_note
 from benchmark.render.stats import (
     Predictions,
     chance_f1,
@@ -72,3 +75,17 @@ def test_chance_f1_is_what_uniform_guessing_scores():
     balanced = np.repeat(np.arange(7), 1000)
     constant = f1_score(balanced, np.zeros_like(balanced), average="weighted", zero_division=0)
     assert constant == pytest.approx(2 / (7 * 8)) and constant < chance_f1(balanced, 7)
+
+
+def _run(**tags: str) -> SimpleNamespace:
+    return SimpleNamespace(data=SimpleNamespace(tags=tags))
+
+
+def test_timing_note_says_how_the_runs_were_timed_and_refuses_to_compare_mixed_conditions():
+    side_by_side = timing_note([_run(device="cpu", threads="1", workers="2")] * 3)
+    assert "1 thread(s) per run, 2 runs at once (`--workers 2`)" in side_by_side and "share the machine" in side_by_side
+    mixed = timing_note([_run(device="cpu", threads="1", workers="2"), _run(device="cpu", threads="2", workers="1")])
+    assert mixed.startswith("*Rows were timed under different conditions, not comparable")
+    assert "one run at a time" in mixed and "2 runs at once" in mixed
+    assert "an unrecorded number of runs at once" in timing_note([_run(device="cpu", threads="2")])  # older runs
+    assert timing_note([]) == ""

@@ -18,6 +18,7 @@ from mlflow.tracking import MlflowClient
 from benchmark.runner import plan
 from benchmark.settings import BenchOptions
 from benchmark.spec import load_spec, suite_specs
+from benchmark.threads import default_threads
 from clue_ai.cli import main
 from tests.conftest import make_episode, write_dataset
 
@@ -57,6 +58,7 @@ def tiny_setup(tmp_path_factory) -> dict[str, Path]:
             {"kind": "confusion", "name": "tiny_confusion"},
             {"kind": "noise_bars", "name": "tiny_noise", "variants": ["four components", "two components"]},
             {"kind": "metric_bars", "name": "tiny_bars"},
+            {"kind": "table", "name": "tiny_times", "metrics": ["train_seconds", "test_seconds"]},
         ],
     }
     (root / "tiny_hmm.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
@@ -124,6 +126,7 @@ def test_tiny_reproduction_through_mlflow_server(tiny_setup, mlflow_server, tmp_
         assert run.data.params["params.n_components"] in {"2", "4"}
         assert run.data.tags["dataset_fingerprint"].startswith("sha256:")
         assert {"git_commit", "clue_ai_version", "profile", "device", "weights_provenance"} <= set(run.data.tags)
+        assert run.data.tags["workers"] == "1" and run.data.tags["threads"] == str(default_threads(1))
         artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
         assert {"confusion.json", "predictions.csv"} <= artifacts
 
@@ -158,6 +161,8 @@ def test_tiny_reproduction_through_mlflow_server(tiny_setup, mlflow_server, tmp_
         assert f"({variant})" in (outputs[0] / "tables" / f"{name}.tex").read_text()
     index = (outputs[0] / "README.md").read_text()
     assert "Tiny IPCA-HMM comparison" in index and "simulated" in index
+    assert f"*Timed on cpu with {default_threads(1)} thread(s) per run, one run at a time." in index  # timing table
+    assert index.count("*Timed on") == 1
 
 
 def test_render_names_a_profile_file_one_way_and_warns_when_none_of_the_runs_are_its(

@@ -41,6 +41,7 @@ from clue_ai.metrics import MeanStd, aggregate, mean_confusion
 logger = logging.getLogger(__name__)
 
 PAPER_FILE = Path(__file__).resolve().parents[1] / "paper_results.yaml"
+TIMINGS = {"train_seconds", "train_seconds_per_epoch", "test_seconds"}  # tables of these get a note on conditions
 
 
 def load_paper(path: Path = PAPER_FILE) -> dict[str, Any]:
@@ -168,7 +169,51 @@ def _render_table(rec: _Recorded, output: Output, labels: list[str]) -> str:
         )
         for label in labels
     ]
-    return _write_table(rec, Table(output.name, rec.spec.title, output.metrics, rows))
+    table = _write_table(rec, Table(output.name, rec.spec.title, output.metrics, rows))
+    if TIMINGS & set(output.metrics):
+        table += "\n" + timing_note([run for label in labels for run in rec.grouped[label]])
+    return table
+
+
+def timing_note(runs: Sequence) -> str:
+    """Under a table of timings: the conditions they were taken in, from the runs' tags.
+
+    Runs executing side by side (``--workers``) share the machine's caches and memory bandwidth, so
+    their times are this reproduction's, not one run's alone; rows timed under different conditions
+    are not comparable, and the note says so.
+    """
+    conditions = sorted(
+        {
+            (r.data.tags.get("device", "?"), r.data.tags.get("threads", "?"), r.data.tags.get("workers", "?"))
+            for r in runs
+        }
+    )
+    described = [f"on {d} with {t} thread(s) per run, {_side_by_side(w)}" for d, t, w in conditions]
+    if not described:
+        return ""
+    if len(described) > 1:
+        return (
+            "*Rows were timed under different conditions, not comparable with each other: "
+            + "; ".join(described)
+            + ".*\n"
+        )
+    shared = (
+        ""
+        if conditions[0][2] == "1"
+        else "; runs side by side share the machine, so these are times within this reproduction"
+    )
+    return f"*Timed {described[0]}{shared}. The paper's times are of its own hardware.*\n"
+
+
+def _side_by_side(workers: str) -> str:
+    """The ``workers`` tag in words."""
+    if workers == "1":
+        return "one run at a time"
+    if workers == "dask":
+        return "on a Dask cluster's workers"
+    if workers.isdigit():
+        return f"{workers} runs at once (`--workers {workers}`)"
+    return "an unrecorded number of runs at once"
 
 
 def _write_table(rec: _Recorded, table: Table) -> str:
