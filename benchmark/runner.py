@@ -134,9 +134,11 @@ def run_specs(
     progress=None,
     on_planned: Callable[[int], None] | None = None,
 ) -> BenchResult:
-    """Plan, skip, copy and execute spec by spec; ``on_planned(total so far)``, ``on_run_done(run, error)``.
+    """Plan every spec, then skip, copy and execute spec by spec; ``on_planned(total)``, ``on_run_done(run, error)``.
 
-    Specs run one after another so that a later spec finds the runs an earlier one recorded: a run
+    Every spec is planned first (simulating a missing dataset), so ``on_planned`` gets the whole
+    reproduction's count of runs to do and a progress bar's ETA covers all of it. Specs then run
+    one after another so that a later spec finds the runs an earlier one recorded: a run
     whose config hash is finished in another spec's experiment (the paper reuses its VGG16-LSTM
     result in four tables) is copied with its artifacts instead of being trained again.
     """
@@ -153,19 +155,19 @@ def run_specs(
         "workers": "dask" if options.executor == "dask" else str(max(options.workers, 1)),
     }
     threads = options.threads or default_threads(options.workers)
-    pending_total = 0
     pool = _Pool(options)
     try:
+        planned = []
         for spec in specs:
             runs = plan(spec, options, progress, profile)
-            result.planned += len(runs)
             experiment_id = tracker.experiment_id(spec.name)
             done = tracker.finished_hashes(experiment_id)
-            pending = [run for run in runs if run.config_hash not in done]
-            result.skipped += len(runs) - len(pending)
-            pending_total += len(pending)
-            if on_planned:
-                on_planned(pending_total)
+            planned.append((spec, runs, experiment_id, [run for run in runs if run.config_hash not in done]))
+        result.planned = sum(len(runs) for _, runs, _, _ in planned)
+        result.skipped = result.planned - sum(len(pending) for *_, pending in planned)
+        if on_planned:
+            on_planned(result.planned - result.skipped)
+        for spec, runs, experiment_id, pending in planned:
             seeds = {label: sum(1 for r in runs if r.variant == label) for label in {r.variant for r in runs}}
             batch = _SpecBatch(tracker, experiment_id, spec.name, base_tags, threads, options, result, seeds)
             for run, error in batch.execute(pending, pool):

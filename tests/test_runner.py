@@ -15,7 +15,7 @@ import yaml
 from click.testing import CliRunner
 from mlflow.tracking import MlflowClient
 
-from benchmark.runner import plan
+from benchmark.runner import plan, run_specs
 from benchmark.settings import BenchOptions
 from benchmark.spec import load_spec, suite_specs
 from benchmark.threads import default_threads
@@ -433,6 +433,29 @@ def test_two_runners_on_one_store_record_every_run_once(tiny_setup, tmp_path, st
     assert len(_seed_runs(uri, "tiny_race")) == 6  # nothing unfinished left
     assert sum("1 unfinished removed" in p.stdout for p in processes) == (store == "existing")
     assert not client.search_registered_models("name LIKE 'clue-ai-claim.%'")  # every claim released
+
+
+def test_every_spec_is_planned_before_any_run_so_the_progress_total_is_the_whole_reproduction(tiny_setup, tmp_path):
+    second = yaml.safe_load(tiny_setup["spec"].read_text())
+    second.update(name="tiny_second", variants=second["variants"][:1], outputs=[])
+    second_path = tmp_path / "tiny_second.yaml"
+    second_path.write_text(yaml.safe_dump(second))
+    options = BenchOptions(
+        profile=str(tiny_setup["profile"]),
+        data_dir=tiny_setup["data"],
+        tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}",
+        cache_dir=tiny_setup["root"] / "cache",
+    )
+    events: list[tuple[str, object]] = []
+    result = run_specs(
+        [load_spec(tiny_setup["spec"]), load_spec(second_path)],
+        options,
+        on_run_done=lambda run, error: events.append(("done", run.spec)),
+        on_planned=lambda total: events.append(("planned", total)),
+    )
+    assert result.planned == 6 and not result.failures
+    assert events[0] == ("planned", 6) and [e for e in events if e[0] == "planned"] == [("planned", 6)]
+    assert [e[1] for e in events[1:]] == ["tiny_hmm"] * 4 + ["tiny_second"] * 2  # still one spec after another
 
 
 def test_unknown_profile_fails_before_creating_the_store(tiny_setup, tmp_path):
