@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 from benchmark.execute import RunEnv, execute_run
 from benchmark.settings import BenchOptions
@@ -34,6 +35,14 @@ from clue_ai.features.backbones import random_fallback_warnings
 from clue_ai.features.store import FeatureStore
 
 log = logging.getLogger("clue_ai.bench")
+
+
+class SimulationProgress(Protocol):
+    """Where simulating a missing dataset reports to (``clue_ai.cli.common.Ticker`` is one)."""
+
+    def start(self, total: int, done: int = 0) -> None: ...
+
+    def __call__(self, n: int = 1) -> None: ...
 
 
 @dataclass
@@ -64,7 +73,11 @@ def git_commit() -> str:
 
 
 def resolve_dataset(
-    spec: Spec, profile: Profile, options: BenchOptions, progress=None, name: str | None = None
+    spec: Spec,
+    profile: Profile,
+    options: BenchOptions,
+    progress: SimulationProgress | None = None,
+    name: str | None = None,
 ) -> Path:
     """The dataset folder ``name`` (default: the spec's dataset) under the profile, simulated first if absent."""
     name = name or spec.dataset
@@ -85,11 +98,18 @@ def resolve_dataset(
     from clue_ai.sim import generate_dataset
 
     log.info("simulating %s into %s", name, path)
-    generate_dataset(path, **{"workers": options.workers, **source.simulate}, progress=progress)
+    generate_dataset(
+        path,
+        **{"workers": options.workers, **source.simulate},
+        progress=progress,
+        on_start=(lambda done, total: progress.start(total, done)) if progress else None,
+    )
     return path
 
 
-def plan(spec: Spec, options: BenchOptions, progress=None, profile: Profile | None = None) -> list[RunConfig]:
+def plan(
+    spec: Spec, options: BenchOptions, progress: SimulationProgress | None = None, profile: Profile | None = None
+) -> list[RunConfig]:
     """The spec's runs, each identified by its config, the datasets' fingerprints and the resolved weights."""
     profile = profile or load_profile(options.profile)
     path = resolve_dataset(spec, profile, options, progress)
@@ -131,13 +151,14 @@ def run_specs(
     specs: Sequence[Spec],
     options: BenchOptions,
     on_run_done: Callable[[RunConfig, str | None], None] | None = None,
-    progress=None,
+    progress: SimulationProgress | None = None,
     on_planned: Callable[[int], None] | None = None,
 ) -> BenchResult:
     """Plan every spec, then skip, copy and execute spec by spec; ``on_planned(total)``, ``on_run_done(run, error)``.
 
-    Every spec is planned first (simulating a missing dataset), so ``on_planned`` gets the whole
-    reproduction's count of runs to do and a progress bar's ETA covers all of it. Specs then run
+    Every spec is planned first (simulating a missing dataset, reported to ``progress``), so
+    ``on_planned`` gets the whole reproduction's count of runs to do and a progress bar's ETA covers
+    all of it. Specs then run
     one after another so that a later spec finds the runs an earlier one recorded: a run
     whose config hash is finished in another spec's experiment (the paper reuses its VGG16-LSTM
     result in four tables) is copied with its artifacts instead of being trained again.

@@ -31,7 +31,13 @@ def _run(specs, options) -> bool:
 
     out = state().out
     with progress_bar("runs", None) as advance:
-        result = run_specs(specs, options, on_run_done=lambda run, error: advance(), on_planned=advance.set_total)
+        result = run_specs(
+            specs,
+            options,
+            on_run_done=lambda run, error: advance(),
+            progress=advance.sibling("simulating episodes"),  # shown only when a profile dataset is simulated
+            on_planned=advance.start,
+        )
     out.print(
         f"{result.planned} runs planned, {result.skipped} already recorded, {result.copied} copied from other specs, "
         f"{result.executed} executed, "

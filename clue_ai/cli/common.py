@@ -97,7 +97,7 @@ LOG_LINES = 20
 
 @dataclass
 class Ticker:
-    """Advances one progress-bar task; ``set_total`` for work whose size is known only later.
+    """Advances one progress-bar task; :meth:`start` for work whose size is known only later.
 
     A live bar needs a terminal: when stderr is a file, every ~5 % of the work (and the end) prints
     one line ``description: done/total, elapsed, ETA`` instead, so a long reproduction shows where it is.
@@ -106,14 +106,24 @@ class Ticker:
     bar: Progress
     task: TaskID
     _logged: int = 0
+    _resumed: int = 0  # work already done when it started: not timed, so not in the ETA's rate
 
     def __call__(self, n: int = 1) -> None:
         self.bar.advance(self.task, n)
         if not self.bar.console.is_terminal and not self.bar.console.quiet:
             self._log_line()
 
-    def set_total(self, total: int) -> None:
-        self.bar.update(self.task, total=total)
+    def start(self, total: int, done: int = 0) -> None:
+        """The work's size is known and it begins now, ``done`` of it already there (a resumed simulation).
+
+        The clock restarts, so elapsed time and ETA measure this work, not what came before it
+        (planning, simulating a dataset)."""
+        self.bar.reset(self.task, total=total, completed=done, visible=True)
+        self._logged = self._resumed = done
+
+    def sibling(self, description: str) -> Ticker:
+        """Another task on the same bar, hidden until it is :meth:`start`-ed."""
+        return Ticker(self.bar, self.bar.add_task(description, total=None, visible=False))
 
     def _log_line(self) -> None:
         task = self.bar.tasks[self.task]
@@ -124,7 +134,8 @@ class Ticker:
             return
         self._logged = int(task.completed)
         elapsed = task.elapsed or 0.0
-        eta = elapsed / task.completed * (task.total - task.completed) if task.completed else float("nan")
+        timed = task.completed - self._resumed
+        eta = elapsed / timed * (task.total - task.completed) if timed else float("nan")
         self.bar.console.print(
             f"{task.description}: {int(task.completed)}/{int(task.total)}, {elapsed / 60:.1f} min elapsed, "
             f"ETA {eta / 60:.1f} min",

@@ -37,8 +37,7 @@ def simulate(
             """The bar's size is known once the episodes already on disk (an interrupted run) are counted."""
             if done:
                 state().err.print(f"resuming: {done} of {total} episodes already written")
-            advance.set_total(total)
-            advance(done)
+            advance.start(total, done)
 
         fingerprint = generate_dataset(
             out,
