@@ -158,10 +158,9 @@ def run_specs(
 
     Every spec is planned first (simulating a missing dataset, reported to ``progress``), so
     ``on_planned`` gets the whole reproduction's count of runs to do and a progress bar's ETA covers
-    all of it. Specs then run
-    one after another so that a later spec finds the runs an earlier one recorded: a run
-    whose config hash is finished in another spec's experiment (the paper reuses its VGG16-LSTM
-    result in four tables) is copied with its artifacts instead of being trained again.
+    all of it. Specs then run one after another so that a later spec finds the runs an earlier one
+    recorded: a run whose config hash is finished in another spec's experiment (the paper reuses its
+    VGG16-LSTM result in four tables) is copied with its artifacts instead of being trained again.
     """
     check_pretrained(specs, options)  # before any dataset is simulated or opened, before the store exists
     profile = load_profile(options.profile)  # a bad profile fails before any store is created
