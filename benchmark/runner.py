@@ -182,9 +182,10 @@ def run_specs(
             runs = plan(spec, options, progress, profile)
             experiment_id = tracker.experiment_id(spec.name)
             done = tracker.finished_hashes(experiment_id)
-            planned.append((spec, runs, experiment_id, [run for run in runs if run.config_hash not in done]))
-        result.planned = sum(len(runs) for _, runs, _, _ in planned)
-        result.skipped = result.planned - sum(len(pending) for *_, pending in planned)
+            pending = [run for run in runs if run.config_hash not in done]
+            result.planned += len(runs)
+            result.skipped += len(runs) - len(pending)
+            planned.append((spec, runs, experiment_id, pending))
         if on_planned:
             on_planned(result.planned - result.skipped)
         for spec, runs, experiment_id, pending in planned:
