@@ -66,9 +66,9 @@ from clue_ai.methods import MethodContext
 from clue_ai.preprocess import PreprocessConfig
 
 ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 << 30)}  # as in noxfile.py
-SECTIONS = ("extraction", "training", "store", "f1", "job")
 SECTION_RESULTS = {"extraction": "backbones", "training": "training", "store": "store", "f1": "f1", "job": "job"}
 """The key of each section's results in ``perf.json``."""
+SECTIONS = tuple(SECTION_RESULTS)
 
 
 def sections_it_would_drop(out: Path, sections: list[str]) -> list[str]:
