@@ -95,7 +95,8 @@ def device_info() -> dict[str, Any]:
 
 
 def backbone_weights(weights_dir: Path | None = None) -> list[dict[str, Any]]:
-    """For each backbone: the ImageNet checkpoint found (and where), or that random weights will be used."""
+    """For each backbone: the ImageNet checkpoint found (and where: weights dir, torch hub cache or the wheel it
+    installs with), or that random weights will be used."""
     from clue_ai.features.backbones import (
         BACKBONES,
         file_sha256,
@@ -110,17 +111,17 @@ def backbone_weights(weights_dir: Path | None = None) -> list[dict[str, Any]]:
         looked = [Path(weights_dir).expanduser() / imagenet_file_name(name)] if weights_dir is not None else []
         row: dict[str, Any] = {"backbone": name, "looked_for": [str(p) for p in [*looked, hub_checkpoint(name)]]}
         try:
-            path = find_imagenet_checkpoint(name, weights_dir)
+            found = find_imagenet_checkpoint(name, weights_dir)
         except ConfigError as error:
             rows.append({**row, "weights": "error", "error": str(error)})
             continue
-        if path is None:
+        if found is None:
             rows.append({**row, "weights": "random"})
             continue
-        from_dir = weights_dir is not None and path.parent == Path(weights_dir).expanduser()
-        row.update(weights="found", path=str(path), source="weights dir" if from_dir else "torch hub cache")
-        if not from_dir:  # the hub file is used as found (weights-dir files are verified): is it torchvision's?
-            row["matches_torchvision_hash"] = file_sha256(path).startswith(hash_prefix(path))
+        source = "torch hub cache" if found.source == "hub" else found.source
+        row.update(weights="found", path=str(found.path), source=source)
+        if found.source == "hub":  # the hub file is used as found (other files are verified): is it torchvision's?
+            row["matches_torchvision_hash"] = file_sha256(found.path).startswith(hash_prefix(found.path))
         rows.append(row)
     return rows
 

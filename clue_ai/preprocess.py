@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -205,10 +206,13 @@ def frames_transform(episode: Episode) -> dict[str, Any] | None:
     return episode.frames.transform if isinstance(episode.frames, NoisyFrames) else None
 
 
-def imagenet_normalize(images: np.ndarray) -> np.ndarray:
-    """uint8 ``[T, H, W, 3]`` RGB → float32 ``[T, 3, H, W]`` with ImageNet mean and std."""
+def normalize_images(
+    images: np.ndarray, mean: Sequence[float] = IMAGENET_MEAN, std: Sequence[float] = IMAGENET_STD
+) -> np.ndarray:
+    """uint8 ``[T, H, W, 3]`` RGB → float32 ``[T, 3, H, W]``, standardised with a backbone's input statistics
+    (per channel, for 0..1 pixels; torchvision's ImageNet mean and std by default)."""
     scaled = images.astype(np.float32) / 255.0
-    normalized = (scaled - IMAGENET_MEAN) / IMAGENET_STD
+    normalized = (scaled - np.asarray(mean, dtype=np.float32)) / np.asarray(std, dtype=np.float32)
     return np.ascontiguousarray(normalized.transpose(0, 3, 1, 2))
 
 

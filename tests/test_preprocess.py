@@ -11,7 +11,7 @@ from clue_ai.preprocess import (
     PreprocessConfig,
     crop_and_resize,
     frames_transform,
-    imagenet_normalize,
+    normalize_images,
     mfcc_features,
     noise_rng,
     pixel_dropout,
@@ -107,11 +107,13 @@ def test_the_noisy_view_drops_recorded_pixels_and_leaves_the_episode_alone():
         with_pixel_dropout(noisy, PixelDropout(0.1, seed=3))
 
 
-def test_imagenet_normalisation_layout():
+def test_normalisation_layout_and_statistics():
     images = np.full((2, 4, 4, 3), 255, np.uint8)
-    out = imagenet_normalize(images)
+    out = normalize_images(images)
     assert out.shape == (2, 3, 4, 4) and out.dtype == np.float32
-    assert out[0, 0, 0, 0] == pytest.approx((1 - 0.485) / 0.229)
+    assert out[0, 0, 0, 0] == pytest.approx((1 - 0.485) / 0.229)  # torchvision's ImageNet statistics by default
+    lite = normalize_images(images, mean=(127 / 255,) * 3, std=(128 / 255,) * 3)  # EfficientNet-Lite's
+    assert lite[1, 2, 3, 3] == pytest.approx((255 - 127) / 128)
 
 
 def test_mfcc_shape_is_fixed_and_keeps_the_end():

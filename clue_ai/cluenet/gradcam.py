@@ -20,7 +20,7 @@ from pytorch_grad_cam.utils.model_targets import ClassifierOutputTarget
 from torch import nn
 
 from clue_ai.cluenet.network import ClueAINet
-from clue_ai.preprocess import imagenet_normalize
+from clue_ai.features.backbones import Trunk
 
 
 class _LiveFrameModel(nn.Module):
@@ -53,13 +53,13 @@ def _differentiable(trunk: nn.Module) -> nn.Module:
 
 
 def gradcam(
-    net: ClueAINet, trunk: nn.Module, inputs: dict[str, torch.Tensor], position: int, image: np.ndarray, target: int
+    net: ClueAINet, trunk: Trunk, inputs: dict[str, torch.Tensor], position: int, image: np.ndarray, target: int
 ) -> np.ndarray:
     """The class activation map (float32 ``[S, S]`` in [0, 1]) of ``image`` — the frame at ``position``
     of the one-episode batch ``inputs`` — for class index ``target``."""
     net.eval()
     model = _LiveFrameModel(_differentiable(trunk), net, inputs, position)
-    tensor = torch.from_numpy(imagenet_normalize(image[None])).to(inputs["frames"].device)
+    tensor = torch.from_numpy(trunk.prepare(image[None])).to(inputs["frames"].device)
     cam = GradCAM(model=model, target_layers=[model.trunk.gradcam_layer])
     try:
         heatmap = cam(input_tensor=tensor, targets=[ClassifierOutputTarget(target)])[0]

@@ -12,6 +12,9 @@ Choices the paper leaves open, and what this module does:
 * **Weights.** ``imagenet`` loads torchvision's ``IMAGENET1K_V1`` checkpoint (the paper-era
   weights for all four networks) from the torch hub cache (``$TORCH_HOME/hub/checkpoints``) and
   never downloads; ``weights_path`` loads a local state dict of the full torchvision model;
+  ``efficientnet_lite0`` (not in the paper; :mod:`clue_ai.features.efficientnet_lite`) takes its
+  ImageNet checkpoint from the same places and, failing those, from the wheel it installs with, so
+  it has ImageNet weights on every machine;
   ``random`` initialises with ``torch.manual_seed(init_seed)`` so features (and their cache key)
   are reproducible; ``auto`` takes the cached ImageNet file when present and otherwise falls back
   to ``random`` with a loud warning.
@@ -52,28 +55,34 @@ from pathlib import Path
 from typing import Any, Literal
 from urllib.parse import urlparse
 
+import numpy as np
 import torch
 import torchvision
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from clue_ai.errors import ConfigError
+from clue_ai.features import efficientnet_lite
+from clue_ai.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize_images
 
 log = logging.getLogger(__name__)
 
-BackboneName = Literal["vgg16", "alexnet", "resnet18", "resnet101"]
+BackboneName = Literal["vgg16", "alexnet", "resnet18", "resnet101", "efficientnet_lite0"]
 Precision = Literal["auto", "fp32", "bf16"]
 ResolvedPrecision = Literal["fp32", "bf16"]
 TrunkMode = Literal["auto", "compiled", "eager"]
 ResolvedTrunkMode = Literal["compiled", "eager"]
 CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
 """/proc/cpuinfo flags of the units that run bf16 faster than fp32 (AMX tiles, AVX512-BF16 dot products)."""
-BACKBONES: tuple[str, ...] = ("vgg16", "alexnet", "resnet18", "resnet101")
+TORCHVISION_BACKBONES: tuple[str, ...] = ("vgg16", "alexnet", "resnet18", "resnet101")
+"""The paper's four networks, built by torchvision."""
+BACKBONES: tuple[str, ...] = (*TORCHVISION_BACKBONES, "efficientnet_lite0")
 FEATURE_MAPS: dict[str, tuple[int, int, int]] = {
     "vgg16": (512, 7, 7),
     "alexnet": (256, 6, 6),
     "resnet18": (512, 7, 7),
     "resnet101": (2048, 7, 7),
+    "efficientnet_lite0": efficientnet_lite.FEATURE_MAP,
 }
 """Last feature map (channels, height, width) of each trunk for a 224×224 input."""
 
@@ -85,8 +94,8 @@ _WEIGHTS_ENUMS = {
     "resnet101": "ResNet101_Weights",
 }
 GFLOP_PER_FRAME: dict[str, float] = {
-    name: 2.0 * getattr(torchvision.models, enum)[IMAGENET_WEIGHTS].meta["_ops"]
-    for name, enum in _WEIGHTS_ENUMS.items()
+    **{name: 2.0 * getattr(torchvision.models, enum)[IMAGENET_WEIGHTS].meta["_ops"] for name, enum in _WEIGHTS_ENUMS.items()},
+    "efficientnet_lite0": efficientnet_lite.GFLOP_PER_FRAME,
 }
 """GFLOP (2 FLOPs per multiply-add) of the full network per 224×224 frame, from torchvision's
 published GFLOPS (which count multiply-adds); the classifier the trunk drops is < 1 % of it."""
@@ -134,13 +143,18 @@ class ResolvedWeights:
 
 
 def weights_identity(provenance: dict[str, Any]) -> dict[str, Any]:
-    """What makes two extractions interchangeable: a provenance without file paths and notes."""
-    keys = ("backbone", "pooling", "weights", "sha256", "init_seed", "torchvision")
+    """What makes two extractions interchangeable: a provenance without file paths and notes (``package`` is the
+    wheel that shipped packaged weights, ``network`` the code that defines a non-torchvision network's random
+    weights; both absent for torchvision's networks, whose identities are as they always were)."""
+    keys = ("backbone", "pooling", "weights", "package", "sha256", "init_seed", "torchvision", "network")
     return {k: provenance[k] for k in keys if k in provenance}
 
 
 def imagenet_file_name(name: str) -> str:
-    """torchvision's file name of the ImageNet checkpoint of ``name`` (e.g. ``vgg16-397923af.pth``)."""
+    """The file name of the ImageNet checkpoint of ``name``, its SHA-256 prefix in it (torchvision's, e.g.
+    ``vgg16-397923af.pth``; EfficientNet-Lite0's wheel names its file the same way)."""
+    if name == "efficientnet_lite0":
+        return efficientnet_lite.FILE_NAME
     weights = getattr(torchvision.models, _WEIGHTS_ENUMS[name])[IMAGENET_WEIGHTS]
     return os.path.basename(urlparse(weights.url).path)
 
@@ -205,23 +219,40 @@ def hash_prefix(path: Path) -> str:
     return path.stem.rsplit("-", 1)[-1]
 
 
-def find_imagenet_checkpoint(name: str, weights_dir: Path | None = None) -> Path | None:
-    """The ImageNet checkpoint of ``name`` under torchvision's file name: in ``weights_dir`` first, then the
-    torch hub cache; None when neither has it. A file whose SHA-256 does not start with the hex digits
-    torchvision puts in its name is refused (a truncated or foreign file must not pass for ImageNet)."""
-    filename = imagenet_file_name(name)
-    for folder in ([Path(weights_dir).expanduser()] if weights_dir else []) + [
-        Path(torch.hub.get_dir()) / "checkpoints"
-    ]:
-        path = folder / filename
+@dataclass(frozen=True)
+class FoundCheckpoint:
+    """An ImageNet checkpoint file and where it was found: ``weights dir``, ``hub`` or ``package NAME VERSION``."""
+
+    path: Path
+    source: str
+    package: str | None = None  # "NAME VERSION" of the wheel that shipped the file
+
+
+def _verified(path: Path, name: str) -> Path:
+    """``path`` if its SHA-256 starts with the hex digits in its name; a truncated or foreign file must not pass
+    for ImageNet."""
+    prefix = hash_prefix(path)
+    if not file_sha256(path).startswith(prefix):
+        raise ConfigError(
+            f"{path}: SHA-256 {file_sha256(path)[:16]}… does not start with {prefix}, the hash in the name of the "
+            f"ImageNet weights of {name}: a wrong or damaged file"
+        )
+    return path
+
+
+def find_imagenet_checkpoint(name: str, weights_dir: Path | None = None) -> FoundCheckpoint | None:
+    """The ImageNet checkpoint of ``name`` under its file name (:func:`imagenet_file_name`): in ``weights_dir``
+    first, then the torch hub cache, then (EfficientNet-Lite0) the wheel installed with the suite; None when
+    none has it. Every file is verified against the SHA-256 prefix in its name."""
+    folders = [("weights dir", Path(weights_dir).expanduser())] if weights_dir else []
+    folders.append(("hub", Path(torch.hub.get_dir()) / "checkpoints"))
+    for source, folder in folders:
+        path = folder / imagenet_file_name(name)
         if path.is_file():
-            prefix = hash_prefix(path)
-            if not file_sha256(path).startswith(prefix):
-                raise ConfigError(
-                    f"{path}: SHA-256 {file_sha256(path)[:16]}… does not start with {prefix}, the hash in "
-                    f"torchvision's name for the {IMAGENET_WEIGHTS} weights of {name}: a wrong or damaged file"
-                )
-            return path
+            return FoundCheckpoint(_verified(path, name), source)
+    if name == "efficientnet_lite0" and (packaged := efficientnet_lite.packaged_checkpoint()) is not None:
+        package = f"{packaged.package} {packaged.version}"
+        return FoundCheckpoint(_verified(packaged.path, name), packaged.source, package)
     return None
 
 
@@ -254,7 +285,8 @@ def warn_random_fallback(name: str, looked_for: list[str]) -> None:
     _WARNED.add(name)
     log.warning(
         "ImageNet weights for %s not found (looked for %s); using RANDOM backbone weights, seeded. "
-        "Give --weights-dir with torchvision's checkpoint, or set pretrained: random to silence this.",
+        "Give --weights-dir with torchvision's checkpoint, use backbone efficientnet_lite0 (ImageNet weights "
+        "installed with the suite), or set pretrained: random to silence this.",
         name,
         " and ".join(looked_for),
     )
@@ -289,16 +321,17 @@ def resolve_weights(spec: BackboneSpec, weights_dir: Path | None = None, device:
         provenance = {**base, "weights": "file", "source": "weights_path", "path": str(path)}
         return ResolvedWeights(spec, {**provenance, "sha256": file_sha256(path)}, path)
     if spec.pretrained in ("imagenet", "auto"):
-        path = find_imagenet_checkpoint(spec.name, weights_dir)
-        if path is not None:
+        found = find_imagenet_checkpoint(spec.name, weights_dir)
+        if found is not None:
             provenance = {
                 **base,
-                "weights": IMAGENET_WEIGHTS,
-                "source": "weights dir" if weights_dir and path.parent == Path(weights_dir).expanduser() else "hub",
-                "path": str(path),
-                "sha256": file_sha256(path),
+                "weights": efficientnet_lite.WEIGHTS_NAME if spec.name == "efficientnet_lite0" else IMAGENET_WEIGHTS,
+                "source": found.source,
+                **({"package": found.package} if found.package else {}),
+                "path": str(found.path),
+                "sha256": file_sha256(found.path),
             }
-            return ResolvedWeights(spec, provenance, path)
+            return ResolvedWeights(spec, provenance, found.path)
         looked = [str(Path(weights_dir) / hub_checkpoint(spec.name).name)] if weights_dir else []
         looked.append(str(hub_checkpoint(spec.name)))
         if spec.pretrained == "imagenet":
@@ -309,22 +342,34 @@ def resolve_weights(spec: BackboneSpec, weights_dir: Path | None = None, device:
                 "pretrained: random"
             )
         warn_random_fallback(spec.name, looked)
-    provenance = {
-        **base,
-        "weights": "random",
-        "init_seed": spec.init_seed,
-        "torchvision": torchvision.__version__.split("+")[0],
-    }
+    code = (
+        {"network": f"{efficientnet_lite.NETWORK_PACKAGE} {efficientnet_lite.network_version()}"}
+        if spec.name == "efficientnet_lite0"
+        else {"torchvision": torchvision.__version__.split("+")[0]}
+    )
+    provenance = {**base, "weights": "random", "init_seed": spec.init_seed, **code}
     return ResolvedWeights(spec, provenance)
 
 
 class Trunk(nn.Module):
-    """A backbone without its classifier: image batch ``[B, 3, H, W]`` → features ``[B, D]``."""
+    """A backbone without its classifier: image batch ``[B, 3, H, W]`` → features ``[B, D]``, with the input
+    statistics its weights were trained with (:meth:`prepare`)."""
 
-    def __init__(self, layers: list[nn.Module], gradcam_layer: str):
+    def __init__(
+        self,
+        layers: list[nn.Module],
+        gradcam_layer: str,
+        input_mean: tuple[float, ...] = IMAGENET_MEAN,
+        input_std: tuple[float, ...] = IMAGENET_STD,
+    ):
         super().__init__()
         self.layers = nn.Sequential(*layers)
         self.gradcam_layer_name = f"layers.{gradcam_layer}"
+        self.input_mean, self.input_std = tuple(input_mean), tuple(input_std)
+
+    def prepare(self, images: np.ndarray) -> np.ndarray:
+        """uint8 ``[B, H, W, 3]`` RGB → the float32 ``[B, 3, H, W]`` input this trunk expects."""
+        return normalize_images(images, self.input_mean, self.input_std)
 
     @property
     def gradcam_layer(self) -> nn.Module:
@@ -337,6 +382,10 @@ class Trunk(nn.Module):
 
 def _trunk(model: nn.Module, name: str, pooling: str) -> Trunk:
     pool = [nn.AdaptiveAvgPool2d(1)] if pooling == "avg" else []
+    if name == "efficientnet_lite0":
+        layers, head_conv = efficientnet_lite.trunk_layers(model)
+        mean, std = efficientnet_lite.INPUT_MEAN, efficientnet_lite.INPUT_STD
+        return Trunk([*layers, *pool, nn.Flatten(1)], str(head_conv), mean, std)
     if name.startswith("resnet"):
         body = [model.conv1, model.bn1, model.relu, model.maxpool, model.layer1, model.layer2, model.layer3]
         # Grad-CAM target: the output of the last residual block (the usual choice for ResNets)
@@ -350,7 +399,10 @@ def build_trunk(resolved: ResolvedWeights) -> Trunk:
     spec = resolved.spec
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(spec.init_seed)
-        model = getattr(torchvision.models, spec.name)(weights=None)
+        if spec.name == "efficientnet_lite0":
+            model = efficientnet_lite.build_network()
+        else:
+            model = getattr(torchvision.models, spec.name)(weights=None)
     if resolved.path is not None:
         try:
             state = torch.load(resolved.path, map_location="cpu", weights_only=True)

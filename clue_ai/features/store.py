@@ -71,7 +71,6 @@ from clue_ai.preprocess import (
     PreprocessConfig,
     frame_image,
     frames_transform,
-    imagenet_normalize,
     mfcc_features,
     sampled_indices,
 )
@@ -328,7 +327,7 @@ class FeatureStore:
         Channels-last, under bf16 autocast when ``spec``'s precision resolves to bf16 on this device,
         through the compiled trunk when ``spec``'s trunk mode resolves to compiled.
         """
-        batch = torch.from_numpy(imagenet_normalize(images)).to(self.device)
+        batch = torch.from_numpy(self.trunk(spec).prepare(images)).to(self.device)
         device_type = torch.device(self.device).type
         bf16 = self.precision(spec) == "bf16"
         with torch.inference_mode(), torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16):
