@@ -17,8 +17,11 @@ quick:
     512 units; with 35 training episodes, 12 epochs at 1e-3 with 512 units left the fused model below
     the gripper stream alone, and 30 epochs with 512 units do not fit the demo's 20 minutes), with the
     LSTM's input projection in bf16 where the CPU has bf16 units (fp32 master weights and Adam state);
-    the paper's lr 1e-4, batch 16, 512 units and fp32 stay the defaults everywhere else. Three choices
-    make the visual stream learn from random backbone weights and 35 training episodes
+    the paper's lr 1e-4, batch 16, 512 units and fp32 stay the defaults everywhere else. The visual
+    stream is EfficientNet-Lite0 with the ImageNet weights that install with the suite (the paper's
+    VGG16 needs torchvision's checkpoint, which cannot be downloaded on every machine; the feature
+    extraction and time tables keep the paper's four backbones beside it, with whichever weights are
+    found). Three choices make the visual stream learn from 35 training episodes
     (docs/benchmark.md measures each): backbone maps average-pooled to one value per channel (pooling:
     avg; VGG16 512 instead of 25 088 features), visual features taken as their change since the
     episode's first frame (frame_reference: first), and each stream's output dropped with probability
@@ -32,8 +35,8 @@ quick:
   test_noise: [0.0, 0.2, 0.4, 0.6, 0.8]
   params:
     clue-ai:
-      {epochs: 30, lr: 0.0005, hidden: 256, batch_size: 4, projection: auto, trunk: eager, pooling: avg,
-       frame_reference: first, stream_dropout: 0.3}
+      {backbone: efficientnet_lite0, epochs: 30, lr: 0.0005, hidden: 256, batch_size: 4, projection: auto,
+       trunk: eager, pooling: avg, frame_reference: first, stream_dropout: 0.3}
     violet-lstm: {epochs: 40}
     ipca-hmm: {audio_params: {epochs: 12, lr: 0.001, batch_size: 4}}
   datasets:

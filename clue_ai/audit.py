@@ -14,7 +14,13 @@ episode's test predictions together):
 - ``proprio`` / ``audio`` / ``vision``: each modality alone, through the same window the benchmark's
   methods see (:mod:`clue_ai.preprocess`), with a deliberately simple model. What a sensor physically
   senses is a legitimate cue; these probes say how much of the task one stream alone solves, to be read
-  next to the paper's single-modality scores on real data.
+  next to the paper's single-modality scores on real data. ``vision`` has two probes: thumbnails (what
+  pixels alone give) and **pretrained** features: EfficientNet-Lite0 with its ImageNet weights
+  (:mod:`clue_ai.features.efficientnet_lite`, average-pooled, 1 280 values a frame) on exactly the frames
+  the visual stage samples, through the feature store (so the benchmark reuses what the audit extracted);
+  per episode the identification frame's features, their change since the first sampled frame and their
+  mean over the sampled frames, into a standardised logistic regression. It says whether the simulated
+  anomalies are visible to the kind of network the paper uses, before any of the suite's own training.
 
 A probe whose macro-F1 exceeds its threshold is flagged. A modality the dataset lacks is reported and
 its probe skipped.
@@ -29,10 +35,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from clue_ai.data import Dataset, Episode
 from clue_ai.errors import ConfigError
+from clue_ai.features.backbones import BackboneSpec
+from clue_ai.features.store import FeatureStore
 from clue_ai.preprocess import PreprocessConfig, mfcc_features, proprio_features, sample_frame_indices
+from clue_ai.settings import default_cache_dir
 from clue_ai.splits import stratified_split
 
 PAPER_SINGLE_MODALITY_F1 = {"proprio": 50.5, "audio": 80.5, "vision": 88.7}
@@ -43,6 +53,11 @@ paper's 50.5. The ``process`` probe's threshold is :data:`PROCESS_FACTOR` × cha
 PROCESS_FACTOR = 2.1  # the recording process may give at most about twice chance: 30 for seven classes
 MODALITY_OF = {"proprio": "proprio", "audio": "audio", "vision": "frames"}
 TINY = (16, 12)  # width, height of the downsampled frames the vision probe sees
+EPISODES_PER_BATCH = 8  # episodes whose features are computed together (their frames share backbone batches)
+
+
+PRETRAINED_BACKBONE = {"name": "efficientnet_lite0", "pooling": "avg", "pretrained": "imagenet", "trunk": "eager"}
+"""The backbone of the pretrained vision probe: the one with ImageNet weights on every machine."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +65,11 @@ class ProbeSpec:
     name: str  # family: process | task | proprio | audio | vision
     model: str  # logreg | forest | pca-logreg
     description: str
+    features: str = ""  # which features (FEATURES key); the family's own by default
+
+    @property
+    def feature_set(self) -> str:
+        return self.features or self.name
 
 
 PROBES = [
@@ -59,6 +79,12 @@ PROBES = [
     ProbeSpec("proprio", "forest", "gripper openness+force over the 24 s window, 2×48 points"),
     ProbeSpec("audio", "logreg", "MFCC mean and std over the window and over its last 3 s"),
     ProbeSpec("vision", "pca-logreg", "16×12 thumbnails of the first and identification frames + colour histogram"),
+    ProbeSpec(
+        "vision",
+        "logreg",
+        "ImageNet EfficientNet-Lite0 features of the sampled frames: last, last − first, mean",
+        "vision-pretrained",
+    ),
 ]
 FAMILIES = tuple(dict.fromkeys(spec.name for spec in PROBES))
 
@@ -142,6 +168,20 @@ def proprio_window(episode: Episode, config: PreprocessConfig) -> np.ndarray:
     return signals[:, -steps:].reshape(2, 48, -1).mean(axis=2).ravel()
 
 
+def pretrained_vision_features(
+    store: FeatureStore,
+) -> Callable[[Sequence[Episode], PreprocessConfig], list[np.ndarray]]:
+    """Per episode, from ``store``'s ImageNet EfficientNet-Lite0 features of its sampled frames: the identification
+    frame's, their change since the first sampled frame and their mean (3 × 1 280 values). Called for a few
+    episodes at once, so that their frames share the backbone's batches."""
+    spec = BackboneSpec(**PRETRAINED_BACKBONE)
+
+    def features(episodes: Sequence[Episode], config: PreprocessConfig) -> list[np.ndarray]:
+        return [np.concatenate([f[-1], f[-1] - f[0], f.mean(0)]) for f in store.visual(episodes, spec, config)]
+
+    return features
+
+
 FEATURES: dict[str, Callable[[Episode, PreprocessConfig], Any]] = {
     "process": lambda episode, config: process_features(episode, config.window_s),
     "proprio": proprio_window,
@@ -150,20 +190,44 @@ FEATURES: dict[str, Callable[[Episode, PreprocessConfig], Any]] = {
 }
 
 
-def extract(dataset: Dataset, families: Sequence[str], progress: Callable[[], None] | None = None) -> dict[str, Any]:
-    """One pass over the dataset: the features of each family, per episode (None where a stream is absent)."""
+def extract(
+    dataset: Dataset,
+    families: Sequence[str],
+    progress: Callable[[], None] | None = None,
+    store: FeatureStore | None = None,
+) -> dict[str, Any]:
+    """One pass over the dataset: the features of each probe's feature set, per episode (None where a stream is
+    absent). The pretrained vision features come from ``store`` (default: the feature store's default place)."""
     config = PreprocessConfig()
+    batched = {"vision-pretrained": pretrained_vision_features(store or FeatureStore(default_cache_dir()))}
+    sets = {spec.feature_set: spec.name for spec in PROBES if spec.name in families and spec.feature_set in FEATURES}
+    sets.update({spec.feature_set: spec.name for spec in PROBES if spec.name in families and spec.feature_set in batched})
     ids, labels, tasks = [], [], []
-    rows: dict[str, list] = {family: [] for family in families if family in FEATURES}
+    rows: dict[str, list] = {feature_set: [] for feature_set in sets}
+    chunk: list[Episode] = []
+
+    def add(episodes: list[Episode]) -> None:
+        for feature_set, values in rows.items():
+            stream = MODALITY_OF.get(sets[feature_set])
+            present = [stream is None or stream in episode.modalities for episode in episodes]
+            if feature_set in batched:
+                computed = iter(batched[feature_set]([e for e, has in zip(episodes, present, strict=True) if has], config))
+                values += [next(computed) if has else None for has in present]
+            else:
+                values += [FEATURES[feature_set](e, config) if has else None for e, has in zip(episodes, present, strict=True)]
+        if progress:
+            for _ in episodes:
+                progress()
+
     for episode in dataset:
         ids.append(episode.id)
         labels.append(episode.label)
         tasks.append(episode.task)
-        for family, values in rows.items():
-            stream = MODALITY_OF.get(family)
-            values.append(FEATURES[family](episode, config) if stream is None or stream in episode.modalities else None)
-        if progress:
-            progress()
+        chunk.append(episode)
+        if len(chunk) == EPISODES_PER_BATCH:
+            add(chunk)
+            chunk = []
+    add(chunk)
     return {"ids": ids, "labels": labels, "tasks": tasks, **rows}
 
 
@@ -195,7 +259,8 @@ def cross_validate(
         split = stratified_split(ids, labels, fingerprint, seed)
         train = [index[e] for e in split.train]
         test = [index[e] for e in split.test]
-        model = _model(kind, len(train)).fit(x[train], [labels[k] for k in train])
+        with threadpool_limits(1, user_api="blas"):  # tiny problems: a second BLAS thread made lbfgs 20x slower
+            model = _model(kind, len(train)).fit(x[train], [labels[k] for k in train])
         rows += test
         truth += [labels[k] for k in test]
         predicted += list(model.predict(x[test]))
@@ -235,15 +300,16 @@ def bootstrap_ci(
     return accuracy, macro, (float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))
 
 
-def _matrix(family: str, data: dict[str, Any]) -> tuple[np.ndarray | None, list[int], str | None]:
-    """The feature matrix of one family over the episodes that have it, or why the probe cannot run."""
+def _matrix(spec: ProbeSpec, data: dict[str, Any]) -> tuple[np.ndarray | None, list[int], str | None]:
+    """The feature matrix of one probe over the episodes that have its stream, or why the probe cannot run."""
+    family = spec.name
     if family == "task":
         names = sorted(set(data["tasks"]))
         if len(names) < 2:
             return None, [], f"every episode has the same task ({names[0]!r}): the task carries no information"
         one_hot = np.array([[t == n for n in names] for t in data["tasks"]], dtype=float)
         return one_hot, list(range(len(data["tasks"]))), None
-    values = data[family]
+    values = data[spec.feature_set]
     keep = [k for k, v in enumerate(values) if v is not None]
     if not keep:
         return None, [], f"the dataset has no {MODALITY_OF.get(family, family)} stream"
@@ -264,7 +330,7 @@ def run_probes(
     for spec in (spec for spec in PROBES if spec.name in families):
         result = ProbeResult(spec.name, spec.model, spec.description, paper_f1=PAPER_SINGLE_MODALITY_F1.get(spec.name))
         result.threshold = thresholds[spec.name]
-        x, keep, why = _matrix(spec.name, data)
+        x, keep, why = _matrix(spec, data)
         if x is not None:
             ids = [data["ids"][k] for k in keep]
             labels = [data["labels"][k] for k in keep]
@@ -295,15 +361,16 @@ def audit(
     thresholds: Mapping[str, float] | None = None,
     families: Sequence[str] = FAMILIES,
     progress: Callable[[], None] | None = None,
+    store: FeatureStore | None = None,
 ) -> AuditReport:
-    """Run the probes of ``families`` (default: all) on ``dataset``."""
+    """Run the probes of ``families`` (default: all) on ``dataset``; ``store`` holds the pretrained vision features."""
     if seeds < 1:
         raise ConfigError(f"--seeds must be at least 1, got {seeds}")
     for what, names in (("thresholds", thresholds or {}), ("probes", families)):
         unknown = sorted(set(names) - set(FAMILIES))
         if unknown:
             raise ConfigError(f"unknown probe(s) {unknown} in {what}; the probes are {list(FAMILIES)}")
-    data = extract(dataset, families, progress)
+    data = extract(dataset, families, progress, store)
     labels = data["labels"]
     present = sorted(set(labels), key=labels.index)
     counts = {c: labels.count(c) for c in present}

@@ -46,11 +46,13 @@ def test_the_audit_flags_a_dataset_whose_duration_is_the_class(tmp_path: Path) -
 def test_the_audit_passes_a_clean_dataset_and_writes_its_report(tmp_path: Path) -> None:
     root = tmp_path / "clean"
     _dataset(root, leaky=False)
-    result = CliRunner().invoke(main, ["dataset", "audit", str(root), "--seeds", "5", "--out", str(tmp_path / "out")])
+    args = ["dataset", "audit", str(root), "--seeds", "5", "--out", str(tmp_path / "out"), "--cache-dir", str(tmp_path)]
+    result = CliRunner().invoke(main, args)
     assert result.exit_code == 0, result.output
     data = json.loads((tmp_path / "out" / "dataset-audit.json").read_text())
     assert data["fingerprint"] == Dataset.open(root).fingerprint
     ran = [p for p in data["probes"] if not p["skipped"]]
+    assert {(p["name"], p["model"]) for p in ran if p["name"] == "vision"} == {("vision", "pca-logreg"), ("vision", "logreg")}
     assert {p["name"] for p in ran} == {"process", "proprio", "audio", "vision"}
     assert not [p for p in ran if p["flagged"]], ran
     assert (tmp_path / "out" / "dataset-audit.png").stat().st_size > 1000
@@ -102,10 +104,40 @@ def test_an_imported_failure_dataset_is_audited_without_its_missing_gripper(tmp_
     (root / "imgs_awb" / "place" / "annotation.txt").write_text("\n".join(rows) + "\n")
     imported = CliRunner().invoke(main, ["-q", "import", "failure", str(root), "--out", str(tmp_path / "ds")])
     assert imported.exit_code == 0, imported.output
-    result = CliRunner().invoke(main, ["-q", "dataset", "audit", str(tmp_path / "ds"), "--seeds", "2", "--json"])
+    args = ["-q", "dataset", "audit", str(tmp_path / "ds"), "--seeds", "2", "--json", "--cache-dir", str(tmp_path / "c")]
+    result = CliRunner().invoke(main, args)
     assert result.exit_code == 0, result.output
     probes = {(p["name"], p["model"]): p for p in json.loads(result.output)["probes"]}
     assert "no proprio stream" in probes[("proprio", "logreg")]["skipped"]
     assert probes[("process", "forest")]["macro_f1"] is not None and probes[("vision", "pca-logreg")]["features"]
     audio = probes[("audio", "logreg")]
     assert audio["skipped"] is None or "have the audio stream" in audio["skipped"]
+
+
+def test_the_pretrained_vision_probe_sees_what_the_frames_show_and_reuses_the_store(tmp_path: Path) -> None:
+    """Classes that differ only in what the last frames show (a red, green or no patch on noise): ImageNet features
+    tell them apart; the same episodes with the patch on every class are at chance. The features are cached."""
+    from clue_ai.features.store import FeatureStore
+
+    def dataset(root: Path, visible: bool) -> Dataset:
+        episodes = []
+        for k in range(30):
+            label = CLASSES[k % 3]
+            episode = make_episode(f"e{k:03d}", label, seed=k, n_frames=8, size=(48, 64), sample_rate=4000)
+            colour = {"SAFE": None, "LOC": (220, 30, 30), "OTA": (30, 220, 30)}[label if visible else "LOC"]
+            if colour is not None:
+                episode.frames[-3:, 12:36, 16:48] = colour
+            episodes.append(episode)
+        return Dataset.open(write_dataset(root, episodes, classes=CLASSES))
+
+    store = FeatureStore(tmp_path / "store", device="cpu")
+    visible = dataset(tmp_path / "visible", True)
+    seen = audit(visible, seeds=3, families=["vision"], store=store)
+    pretrained = _probe(seen, "vision", "logreg")
+    assert pretrained.features == 3 * 1280 and pretrained.macro_f1 > 80, pretrained
+    extracted = store.stats.frames_extracted
+    assert extracted > 0
+    again = audit(visible, seeds=3, families=["vision"], store=store)
+    assert store.stats.frames_extracted == extracted and _probe(again, "vision", "logreg").macro_f1 == pretrained.macro_f1
+    hidden = audit(dataset(tmp_path / "hidden", False), seeds=3, families=["vision"], store=store)
+    assert _probe(hidden, "vision", "logreg").macro_f1 < 60

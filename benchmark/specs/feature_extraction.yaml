@@ -12,6 +12,7 @@ variants:
   - {label: ResNet101 w/o AP, params: {backbone: resnet101, pooling: none}}
   - {label: AlexNet, params: {backbone: alexnet}}
   - {label: VGG16, params: {backbone: vgg16}}
+  - {label: EfficientNet-Lite0, params: {backbone: efficientnet_lite0}}  # not in the paper: ImageNet weights everywhere
 outputs:
   - {kind: table, name: feature_extraction, metrics: [precision, recall, f1], paper: feature_extraction}
   - kind: confusion

@@ -1,4 +1,4 @@
-# One trained CLUE-AI model (VGG16) explains the first FCA episode of its test split.
+# One trained CLUE-AI model (the profile's backbone: VGG16, or EfficientNet-Lite0 in the quick profile) explains the first FCA episode of its test split.
 name: gradcam
 order: 7
 title: Class activation map of an FCA case

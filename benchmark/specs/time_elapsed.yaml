@@ -14,5 +14,6 @@ variants:
   - {label: ResNet101 w/o AP, params: {backbone: resnet101, pooling: none}}
   - {label: AlexNet, params: {backbone: alexnet}}
   - {label: VGG16, params: {backbone: vgg16}}
+  - {label: EfficientNet-Lite0, params: {backbone: efficientnet_lite0}}  # not in the paper: ImageNet weights everywhere
 outputs:
   - {kind: table, name: time_elapsed, metrics: [train_seconds_per_epoch, test_seconds], paper: time_elapsed}

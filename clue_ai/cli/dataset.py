@@ -12,6 +12,7 @@ from clue_ai.cli.common import progress_bar, state
 from clue_ai.data import Dataset
 from clue_ai.data.native import finalise, remove_partials
 from clue_ai.data.summary import summarize
+from clue_ai.settings import Resources, cli_options
 
 
 @click.group("dataset")
@@ -134,6 +135,7 @@ def preview(path: Path, out: Path, episodes: tuple[str, ...]) -> None:
     "--probe", "probes", multiple=True, help="Run only this probe family (process, task, proprio, audio, vision)."
 )
 @click.option("--fail-on-flag", is_flag=True, help="Exit 1 if any probe is flagged.")
+@cli_options(Resources, "cache_dir")
 def audit(
     path: Path,
     as_json: bool,
@@ -142,11 +144,16 @@ def audit(
     thresholds: tuple[str, ...],
     probes: tuple[str, ...],
     fail_on_flag: bool,
+    cache_dir: Path | None,
 ) -> None:
-    """Probe PATH for shortcuts: can the recording process, the task or one stream alone name the class?"""
+    """Probe PATH for shortcuts: can the recording process, the task or one stream alone name the class?
+
+    The pretrained vision probe's ImageNet features are read from (and written to) the feature store."""
     from clue_ai.audit import FAMILIES, markdown, write
     from clue_ai.audit import audit as run_audit
     from clue_ai.errors import ConfigError
+    from clue_ai.features.store import FeatureStore
+    from clue_ai.settings import default_cache_dir
 
     limits = {}
     for item in thresholds:
@@ -157,7 +164,9 @@ def audit(
             raise ConfigError(f"--threshold {item!r}: expected PROBE=F1, e.g. process=30") from None
     dataset = Dataset.open(path)
     with progress_bar("reading episodes", len(dataset)) as advance:
-        report = run_audit(dataset, seeds=seeds, thresholds=limits, families=probes or FAMILIES, progress=advance)
+        store = FeatureStore(cache_dir or default_cache_dir())
+        families = probes or FAMILIES
+        report = run_audit(dataset, seeds=seeds, thresholds=limits, families=families, progress=advance, store=store)
     console = state().out
     if out is not None:
         for written in write(report, out):

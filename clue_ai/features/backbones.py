@@ -7,7 +7,7 @@ Choices the paper leaves open, and what this module does:
   everything up to ``layer4``; ``pooling: avg`` adds their final global average pooling (512 or
   2048 values, what the paper used: "only the dense layers of these models are excluded"),
   ``pooling: none`` flattens the last map (512×7×7, 2048×7×7). ``pooling: auto`` is the paper's
-  choice: ``avg`` for ResNets, ``none`` for VGG16/AlexNet. ``avg`` on VGG16/AlexNet is global
+  choice: ``avg`` for ResNets, ``none`` for VGG16/AlexNet (and ``avg`` for EfficientNet-Lite0). ``avg`` on VGG16/AlexNet is global
   average pooling of the last map (an extension, not in the paper).
 * **Weights.** ``imagenet`` loads torchvision's ``IMAGENET1K_V1`` checkpoint (the paper-era
   weights for all four networks) from the torch hub cache (``$TORCH_HOME/hub/checkpoints``) and
@@ -118,10 +118,11 @@ class BackboneSpec(BaseModel):
 
     @property
     def resolved_pooling(self) -> Literal["none", "avg"]:
-        """``auto`` made concrete: the paper kept the ResNets' average pooling, VGG/AlexNet have none."""
+        """``auto`` made concrete: the paper kept the ResNets' average pooling, VGG/AlexNet have none;
+        EfficientNet-Lite0's classifier pools globally too, so it is pooled like the ResNets."""
         if self.pooling != "auto":
             return self.pooling
-        return "avg" if self.name.startswith("resnet") else "none"
+        return "avg" if self.name.startswith(("resnet", "efficientnet")) else "none"
 
     def feature_dim(self) -> int:
         """Width of one frame's feature vector for a 224×224 input."""
