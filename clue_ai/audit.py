@@ -201,7 +201,9 @@ def extract(
     config = PreprocessConfig()
     batched = {"vision-pretrained": pretrained_vision_features(store or FeatureStore(default_cache_dir()))}
     sets = {spec.feature_set: spec.name for spec in PROBES if spec.name in families and spec.feature_set in FEATURES}
-    sets.update({spec.feature_set: spec.name for spec in PROBES if spec.name in families and spec.feature_set in batched})
+    sets.update(
+        {spec.feature_set: spec.name for spec in PROBES if spec.name in families and spec.feature_set in batched}
+    )
     ids, labels, tasks = [], [], []
     rows: dict[str, list] = {feature_set: [] for feature_set in sets}
     chunk: list[Episode] = []
@@ -211,10 +213,14 @@ def extract(
             stream = MODALITY_OF.get(sets[feature_set])
             present = [stream is None or stream in episode.modalities for episode in episodes]
             if feature_set in batched:
-                computed = iter(batched[feature_set]([e for e, has in zip(episodes, present, strict=True) if has], config))
+                computed = iter(
+                    batched[feature_set]([e for e, has in zip(episodes, present, strict=True) if has], config)
+                )
                 values += [next(computed) if has else None for has in present]
             else:
-                values += [FEATURES[feature_set](e, config) if has else None for e, has in zip(episodes, present, strict=True)]
+                values += [
+                    FEATURES[feature_set](e, config) if has else None for e, has in zip(episodes, present, strict=True)
+                ]
         if progress:
             for _ in episodes:
                 progress()

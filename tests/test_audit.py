@@ -52,7 +52,10 @@ def test_the_audit_passes_a_clean_dataset_and_writes_its_report(tmp_path: Path) 
     data = json.loads((tmp_path / "out" / "dataset-audit.json").read_text())
     assert data["fingerprint"] == Dataset.open(root).fingerprint
     ran = [p for p in data["probes"] if not p["skipped"]]
-    assert {(p["name"], p["model"]) for p in ran if p["name"] == "vision"} == {("vision", "pca-logreg"), ("vision", "logreg")}
+    assert {(p["name"], p["model"]) for p in ran if p["name"] == "vision"} == {
+        ("vision", "pca-logreg"),
+        ("vision", "logreg"),
+    }
     assert {p["name"] for p in ran} == {"process", "proprio", "audio", "vision"}
     assert not [p for p in ran if p["flagged"]], ran
     assert (tmp_path / "out" / "dataset-audit.png").stat().st_size > 1000
@@ -104,7 +107,17 @@ def test_an_imported_failure_dataset_is_audited_without_its_missing_gripper(tmp_
     (root / "imgs_awb" / "place" / "annotation.txt").write_text("\n".join(rows) + "\n")
     imported = CliRunner().invoke(main, ["-q", "import", "failure", str(root), "--out", str(tmp_path / "ds")])
     assert imported.exit_code == 0, imported.output
-    args = ["-q", "dataset", "audit", str(tmp_path / "ds"), "--seeds", "2", "--json", "--cache-dir", str(tmp_path / "c")]
+    args = [
+        "-q",
+        "dataset",
+        "audit",
+        str(tmp_path / "ds"),
+        "--seeds",
+        "2",
+        "--json",
+        "--cache-dir",
+        str(tmp_path / "c"),
+    ]
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 0, result.output
     probes = {(p["name"], p["model"]): p for p in json.loads(result.output)["probes"]}
@@ -138,6 +151,8 @@ def test_the_pretrained_vision_probe_sees_what_the_frames_show_and_reuses_the_st
     extracted = store.stats.frames_extracted
     assert extracted > 0
     again = audit(visible, seeds=3, families=["vision"], store=store)
-    assert store.stats.frames_extracted == extracted and _probe(again, "vision", "logreg").macro_f1 == pretrained.macro_f1
+    assert (
+        store.stats.frames_extracted == extracted and _probe(again, "vision", "logreg").macro_f1 == pretrained.macro_f1
+    )
     hidden = audit(dataset(tmp_path / "hidden", False), seeds=3, families=["vision"], store=store)
     assert _probe(hidden, "vision", "logreg").macro_f1 < 60

@@ -19,7 +19,9 @@ LITE0 = "efficientnet_lite0"
 
 
 def _photos() -> np.ndarray:
-    return np.stack([cv2.cvtColor(cv2.imread(str(PHOTOS / f"{name}.jpg")), cv2.COLOR_BGR2RGB) for name in IMAGENET_CLASSES])
+    return np.stack(
+        [cv2.cvtColor(cv2.imread(str(PHOTOS / f"{name}.jpg")), cv2.COLOR_BGR2RGB) for name in IMAGENET_CLASSES]
+    )
 
 
 def _logits(spec: BackboneSpec, classifier: dict[str, torch.Tensor]) -> torch.Tensor:
