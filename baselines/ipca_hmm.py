@@ -47,6 +47,7 @@ from sklearn.decomposition import IncrementalPCA
 from clue_ai.data import Episode
 from clue_ai.errors import ConfigError
 from clue_ai.methods import Method, MethodContext, available_methods, make_method
+from clue_ai.methods.state import estimator_state, rebuild_estimator
 from clue_ai.preprocess import PreprocessConfig, visual_frames
 
 AUDIO_METHOD = "clue-ai"
@@ -55,6 +56,7 @@ TRANSMAT_INIT = np.array([[0.8, 0.2], [0.0, 1.0]])  # left-to-right: the anomaly
 # One Dirichlet pseudo-count per allowed transition: a state no training sequence reaches (short
 # sequences) keeps a valid row, and the forbidden anomaly → safe transition stays impossible.
 TRANSMAT_PRIOR = np.array([[2.0, 2.0], [1.0, 2.0]])
+HMM_FITTED = ("startprob_", "transmat_", "means_", "_covars_", "n_features")  # what scoring a sequence reads
 
 
 def softmax(scores: np.ndarray, temperature: float = 1.0) -> np.ndarray:
@@ -103,6 +105,15 @@ class ClassHMMs:
             model.transmat_ = TRANSMAT_INIT.copy()
             model.fit(np.concatenate(seqs), lengths=[len(s) for s in seqs])
             self.models[label] = model
+        return self
+
+    def state(self) -> dict[str, Any]:
+        """Each class model as its constructor parameters and fitted arrays (for a model folder)."""
+        return {label: estimator_state(model, HMM_FITTED) for label, model in self.models.items()}
+
+    def restore(self, state: Mapping[str, Any]) -> ClassHMMs:
+        """The models of :meth:`state` back."""
+        self.models = {label: rebuild_estimator(GaussianHMM, s, f"HMM of {label}") for label, s in state.items()}
         return self
 
     def per_step_log_likelihood(self, sequence: np.ndarray, classes: Sequence[str]) -> np.ndarray:
@@ -218,6 +229,24 @@ class IPCAHMM(Method):
         self._hmms = ClassHMMs(self.params.covariance_type, self.params.n_iter, ctx.seed).fit(by_class)
         if self._audio is not None:
             self._audio.fit(train, dataclasses.replace(ctx, report=None))
+
+    def _state(self) -> dict[str, Any]:
+        """The IPCA and the HMMs by their arrays, and the auditory stage's own state."""
+        fitted = [k for k in vars(self._ipca) if k.endswith("_") and not k.startswith("_")]
+        return {
+            "ipca": estimator_state(self._ipca, fitted),
+            "hmms": self._hmms.state(),
+            "audio": self._audio._state() if self._audio is not None else None,
+        }
+
+    def _from_state(self, state: dict[str, Any]) -> None:
+        self._ipca = rebuild_estimator(IncrementalPCA, state["ipca"], f"{self.name} IPCA")
+        self._hmms = ClassHMMs(self.params.covariance_type, self.params.n_iter).restore(state["hmms"])
+        self._audio = None
+        if state["audio"] is not None:
+            self._audio = make_method(AUDIO_METHOD, {"modalities": ["audio"], **self.params.audio_params})
+            self._audio.classes_, self._audio.preprocess_ = list(self.classes_), self.preprocess_
+            self._audio._from_state(state["audio"])
 
     def _predict_proba(self, episodes: list[Episode], ctx: MethodContext) -> np.ndarray:
         pixels = self._pixels(episodes, ctx)

@@ -45,6 +45,7 @@ from torch.nn.utils.rnn import pack_padded_sequence, pad_sequence
 from baselines.scene import SceneConfig, symbol_sequence
 from clue_ai.data import Episode
 from clue_ai.methods import Method, MethodContext
+from clue_ai.methods.state import load_module_state, module_state
 from clue_ai.preprocess import PreprocessConfig, frame_image, resample_audio, sample_frame_indices
 
 Modality = Literal["frames", "audio", "proprio"]
@@ -226,9 +227,18 @@ class VioletLSTM(Method):
         ctx.logger.info("%s: trained on %d episodes, %d features per step", self.name, len(train), steps.shape[1])
         self._net = net.eval()
 
+    def _state(self) -> dict[str, Any]:
+        """The network's arrays and the standardisation of the steps."""
+        return {"network": module_state(self._net), "mean": self._mean, "scale": self._scale}
+
+    def _from_state(self, state: dict[str, Any]) -> None:
+        self._mean, self._scale = state["mean"], state["scale"]
+        net = _Net(len(self._mean), self.params.hidden, len(self.classes_), self.params.dropout)
+        self._net = load_module_state(net, state["network"], f"{self.name} network").eval()
+
     def _predict_proba(self, episodes: list[Episode], ctx: MethodContext) -> np.ndarray:
         sequences = self._standardise(self._sequences(episodes, ctx))
         with torch.no_grad(), _single_thread():
             x, lengths = _batch(sequences, ctx.device)
-            proba = torch.softmax(self._net(x, lengths), dim=1).cpu().numpy().astype(np.float64)
+            proba = torch.softmax(self._net.to(ctx.device)(x, lengths), dim=1).cpu().numpy().astype(np.float64)
         return proba / proba.sum(axis=1, keepdims=True)

@@ -41,6 +41,7 @@ from clue_ai.features.backbones import (
 )
 from clue_ai.features.store import FeatureStore, default_cache_dir
 from clue_ai.methods.base import Explanation, Method, MethodContext
+from clue_ai.methods.state import load_module_state, module_state
 from clue_ai.preprocess import frame_image, proprio_features, sampled_indices
 
 
@@ -300,8 +301,23 @@ class ClueAI(Method):
             "fusion_hidden": trial.suggest_categorical("fusion_hidden", [128, 256, 512]),
         }
 
+    def _state(self) -> dict[str, Any]:
+        """The network's arrays (on the CPU: a model trained on a GPU loads anywhere) and what rebuilds it."""
+        return {
+            "network": module_state(self.network),
+            "weights": self.weights,
+            "dims": self.dims,
+            "history": self.history,
+            "projection": self.projection_,
+        }
+
+    def _from_state(self, state: dict[str, Any]) -> None:
+        self.weights, self.dims, self.history = state["weights"], state["dims"], state["history"]
+        self.projection_ = state["projection"]
+        self.network = load_module_state(self._build(), state["network"], f"{self.name} network").eval()
+
     def __getstate__(self) -> dict[str, Any]:
-        """Pickled with the network on the CPU (a model trained on a GPU loads anywhere)."""
+        """Pickled (to worker processes) with the network on the CPU."""
         if self.network is not None:
             self.network = self.network.cpu()
         return self.__dict__.copy()

@@ -6,7 +6,8 @@ in the order of ``classes_``. The base class is a *template*: its public verbs v
 episodes, set ``classes_``, raise one :class:`~clue_ai.errors.NotFittedError`, check the output
 and call the subclass's ``_fit`` / ``_predict_proba`` (and optionally ``_explain``). So a new
 method needs only its ``Params`` and those two private methods; ``save``/``load`` work for every
-method (a JSON description beside a pickle of the fitted object).
+method (a JSON description beside the fitted state as arrays and JSON, :mod:`clue_ai.methods.state`;
+a method holding objects gives a ``_state``/``_from_state`` pair).
 
 One error type per violation, everywhere: bad parameters are a ``ConfigError``; episodes without
 a stream the method uses, with a label outside the classes, or training episodes carrying
@@ -24,8 +25,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import os
-import pickle
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import AbstractContextManager, contextmanager
@@ -39,12 +38,16 @@ from pydantic import BaseModel, ValidationError
 from clue_ai import __version__
 from clue_ai.data.episode import Episode
 from clue_ai.errors import ConfigError, DataError, MethodContractError, NotFittedError, Problem
+from clue_ai.methods.state import read_state, write_json, write_state
+from clue_ai.owned import refuse_link
 from clue_ai.preprocess import PreprocessConfig, frames_transform
 
 Advance = Callable[..., None]
-MODEL_FORMAT = 2
+MODEL_FORMAT = 3
+LEGACY_FORMATS = (1, 2)  # the fitted object was a pickle: refused, never read
 DESCRIPTION_FILE = "method.json"
-STATE_FILE = "state.pkl"
+LEGACY_STATE_FILE = "state.pkl"
+_BASE_ATTRIBUTES = frozenset({"params", "classes_", "preprocess_"})
 PROBABILITY_TOLERANCE = 1e-5
 
 
@@ -205,10 +208,23 @@ class Method(ABC):
 
     # -- persistence ----------------------------------------------------------------------------
 
+    def _state(self) -> dict[str, Any]:
+        """The fitted state as data (arrays, numbers, strings, lists and mappings of them), saved as
+        ``state.npz`` + ``state.json``. The default takes every attribute the subclass set; override it
+        (with :meth:`_from_state`) when those hold objects such as networks or estimators."""
+        return {k: v for k, v in vars(self).items() if k not in _BASE_ATTRIBUTES}
+
+    def _from_state(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`_state` gave; ``params``, ``classes_`` and ``preprocess_`` are already set."""
+        for key, value in state.items():
+            setattr(self, key, value)
+
     def save(self, folder: str | Path, extra: Mapping[str, Any] | None = None) -> Path:
-        """Write ``method.json`` (what the model is) and ``state.pkl`` (the fitted object) to ``folder``."""
+        """Write ``method.json`` (what the model is) and the fitted state as data (``state.npz`` of arrays,
+        ``state.json``) to ``folder``: a model folder holds no code, so loading one runs none."""
         self._fitted_classes("save")
         folder = Path(folder)
+        refuse_link(folder, "model folder")
         folder.mkdir(parents=True, exist_ok=True)
         description = {
             "format": MODEL_FORMAT,
@@ -220,43 +236,53 @@ class Method(ABC):
             "provenance": self.provenance,
             **dict(extra or {}),
         }
-        tmp = folder / f".{STATE_FILE}.tmp"
-        with tmp.open("wb") as handle:
-            pickle.dump(self, handle, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, folder / STATE_FILE)
-        (folder / DESCRIPTION_FILE).write_text(json.dumps(description, indent=2, default=str))
+        write_state(folder, self._state())
+        (folder / LEGACY_STATE_FILE).unlink(missing_ok=True)  # an older save's pickle must not stay beside it
+        write_json(folder / DESCRIPTION_FILE, description)
         return folder
 
     @classmethod
     def load(cls, folder: str | Path) -> tuple[Method, dict[str, Any]]:
         """A fitted method from ``folder`` and its description; ``Method.load`` finds the class by name.
 
-        The state is a pickle, as scikit-learn's persistence is: load only models you trust.
+        Only JSON and ``.npz`` arrays (``allow_pickle=False``) are read, so a shared folder runs no code;
+        a folder saved by an older clue-ai as a pickle is refused with how to retrain it.
         """
         from clue_ai.methods.registry import get_method
 
         folder = Path(folder)
-        description_path, state_path = folder / DESCRIPTION_FILE, folder / STATE_FILE
-        for path in (description_path, state_path):
-            if not path.is_file():
-                raise ConfigError(f"{folder} is not a saved model folder: {path.name} is missing")
+        description_path = folder / DESCRIPTION_FILE
+        if not description_path.is_file():
+            raise ConfigError(f"{folder} is not a saved model folder: {DESCRIPTION_FILE} is missing")
         try:
             description = json.loads(description_path.read_text())
-        except json.JSONDecodeError as error:
+        except (UnicodeDecodeError, json.JSONDecodeError) as error:
             raise ConfigError(f"{description_path}: invalid JSON ({error})") from None
-        if not isinstance(description, dict) or description.get("format") != MODEL_FORMAT:
-            raise ConfigError(f"{description_path}: not a format-{MODEL_FORMAT} model description")
+        if not isinstance(description, dict):
+            raise ConfigError(f"{description_path}: not a model description (expected a JSON object)")
         name = description.get("method")
+        if description.get("format") in LEGACY_FORMATS:
+            raise ConfigError(
+                f"{folder} was saved by an older clue-ai as a pickle ({LEGACY_STATE_FILE}), which is not loaded "
+                f"because unpickling can run code; retrain it: clue-ai train DATASET --method {name} --out {folder}"
+            )
+        if description.get("format") != MODEL_FORMAT:
+            raise ConfigError(f"{description_path}: not a format-{MODEL_FORMAT} model description")
         method_cls = get_method(name) if cls is Method else cls
         if method_cls.name != name:
             raise ConfigError(f"{description_path}: the model is a {name!r} model, not {method_cls.name!r}")
+        state = read_state(folder)
         try:
-            with state_path.open("rb") as handle:
-                method = pickle.load(handle)
-        except Exception as error:  # a truncated or foreign pickle must not surface as an unpickling traceback
-            raise ConfigError(f"{state_path}: cannot read the fitted model ({type(error).__name__}: {error})") from None
-        if not isinstance(method, method_cls) or not method.is_fitted:
-            raise ConfigError(f"{state_path}: does not hold a fitted {name!r} model")
+            method = method_cls(description["params"])
+            method.classes_ = [str(c) for c in description["classes"]]
+            method.preprocess_ = PreprocessConfig(**description["preprocess"])
+        except (KeyError, TypeError, ValidationError) as error:
+            raise ConfigError(f"{description_path}: not a valid {name!r} model description ({error})") from None
+        try:
+            method._from_state(state)
+        except (KeyError, TypeError, ValueError, IndexError) as error:
+            message = f"{folder}: does not hold a fitted {name!r} model ({type(error).__name__}: {error})"
+            raise ConfigError(message) from None
         return method, description
 
     # -- checks ---------------------------------------------------------------------------------

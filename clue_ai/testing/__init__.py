@@ -12,6 +12,8 @@ the benchmark uses. Each check that fails raises :class:`MethodCheckFailed` nami
   uses, is a :class:`~clue_ai.errors.DataError`;
 * ``deterministic``: the same seed and data give the same probabilities;
 * ``save/load``: a saved and loaded model predicts the same probabilities;
+* ``saved as data``: the saved folder holds only JSON and ``.npz`` files and reloads, with unpickling
+  disabled, to identical probabilities;
 * ``noise transform``: when the method reads frames, its predictions change under strong pixel
   dropout (the pipeline's test-time transform) — a method that ignores it cannot be compared;
 * ``fit never sees noise``: predicting noisy episodes leaves the fitted model unchanged, and a
@@ -22,10 +24,12 @@ the benchmark uses. Each check that fails raises :class:`MethodCheckFailed` nami
 from __future__ import annotations
 
 import dataclasses
+import pickle
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import numpy as np
 
@@ -87,6 +91,7 @@ def _run_checks(method_cls: type[Method], params: dict, per_class: int, workdir,
         folder = first.save(root / "model")
         loaded, _ = method_cls.load(folder)
         _check_close(label, "save/load", proba, loaded.predict_proba(test, ctx), "the loaded model predicts otherwise")
+        _check_saved_as_data(label, method_cls, folder, proba, test, ctx)
 
         _check_bad_input(label, method_cls, params, train, ctx)
 
@@ -144,6 +149,21 @@ def _expect(label: str, check: str, error: type[Exception], call) -> None:
         message = f"{label}: {check}: raised {type(other).__name__} ({other}), expected {error.__name__}"
         raise MethodCheckFailed(message) from other
     raise MethodCheckFailed(f"{label}: {check}: nothing was raised, expected {error.__name__}")
+
+
+def _check_saved_as_data(label: str, method_cls: type[Method], folder: Path, proba: np.ndarray, test, ctx) -> None:
+    """A saved model is JSON and ``.npz`` arrays only, and reloads with unpickling disabled to the same
+    probabilities, bit for bit: loading a model someone shared runs no code."""
+    foreign = sorted(p.name for p in folder.rglob("*") if p.is_file() and p.suffix not in (".json", ".npz"))
+    _check(label, "saved as data", not foreign, f"the model folder holds files other than JSON and .npz: {foreign}")
+
+    def refuse(*args, **kwargs):
+        raise MethodCheckFailed(f"{label}: saved as data: loading the model unpickled something")
+
+    with mock.patch.multiple(pickle, load=refuse, loads=refuse, Unpickler=refuse):
+        loaded, _ = method_cls.load(folder)
+    again = loaded.predict_proba(test, ctx)
+    _check(label, "saved as data", np.array_equal(again, proba), "the reloaded model's probabilities differ")
 
 
 def _check_bad_input(label: str, method_cls: type[Method], params: dict, train: list[Episode], ctx) -> None:
