@@ -147,3 +147,25 @@ def test_unusable_folders_are_found_by_the_scan_before_anything_is_written(recor
     summary = execute(plan_folder(recordings, fps=5), out, skip_bad=True)
     assert summary.written == ["trial-01", "trial-03"] and len(summary.skipped) == 2
     assert Dataset.open(out).check() == []
+
+
+def test_a_symlink_at_the_staging_path_is_refused_and_nothing_outside_is_touched(recordings, tmp_path):
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "precious.txt").write_text("not the suite's")
+    out = tmp_path / "e.out"
+    (tmp_path / "e.out.import-staging").symlink_to(other)
+    result = CliRunner().invoke(main, ["import", "folder", str(recordings), "--fps", "5", "--out", str(out)])
+    assert result.exit_code == 1 and "is a symbolic link" in result.output and "Traceback" not in result.output
+    assert sorted(p.name for p in other.iterdir()) == ["precious.txt"]
+    assert not out.exists() and not out.is_symlink()
+
+
+def test_a_staging_folder_clue_ai_did_not_make_is_not_cleared(recordings, tmp_path):
+    stage = tmp_path / "ds.import-staging"
+    stage.mkdir()
+    (stage / "precious.txt").write_text("someone's")
+    with pytest.raises(ConfigError, match="was not made by a clue-ai import"):
+        execute(plan_folder(recordings, fps=5.0), tmp_path / "ds")
+    assert (stage / "precious.txt").read_text() == "someone's" and not (tmp_path / "ds").exists()
+

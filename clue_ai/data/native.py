@@ -379,7 +379,7 @@ class DatasetWriter:
                 raise DataError(
                     Problem(f"cannot resume: classes {old.classes} differ from {self.info.classes}", file=DATASET_FILE)
                 )
-        elif self.root.exists() and any(self.root.iterdir()):
+        elif self.root.exists() and any(not p.name.startswith(".") for p in self.root.iterdir()):  # hidden: markers
             raise DataError(Problem(f"{self.root} exists, is not empty and holds no {DATASET_FILE}"))
         self.root.mkdir(parents=True, exist_ok=True)
         remove_partials(self.root)

@@ -3,7 +3,9 @@ once it is finalised, so ``--out`` never holds a half-written dataset.
 
 The staging folder is ``<out>.import-staging`` (in the same parent, so the final move is a rename).
 While an import runs it holds an exclusive ``flock`` on that folder; an import that finds the folder
-unlocked knows it was left by an interrupted one (kill -9, power loss) and starts afresh. Appending
+unlocked knows it was left by an interrupted one (kill -9, power loss) and starts afresh, but only if it
+holds the marker file an import puts there: a symlink at that path, or a folder clue-ai did not make, is
+refused, so nothing outside ``--out`` is ever deleted or written. Appending
 builds the staging folder from hard links to the existing episodes (copies where links are refused),
 so nothing is copied and the original is never written to; the finished folder then takes the
 original's place in one ``renameat2(RENAME_EXCHANGE)`` where the system has it.
@@ -23,8 +25,10 @@ from pathlib import Path
 
 from clue_ai.data.native import PARTIAL_PREFIX
 from clue_ai.errors import DataError, Problem
+from clue_ai.owned import UnsafePath, is_marked, mark, refuse_link
 
 STAGING_SUFFIX = ".import-staging"
+STAGING_MARKER = ".clue-ai-import-staging"  # in every staging folder an import made; removed before the move
 
 
 def staging_path(out: Path) -> Path:
@@ -61,6 +65,7 @@ def _exchange(a: Path, b: Path) -> bool:
 
 
 def _move_into_place(stage: Path, out: Path) -> None:
+    (stage / STAGING_MARKER).unlink()
     if not out.exists():
         os.rename(stage, out)
         return
@@ -72,7 +77,10 @@ def _move_into_place(stage: Path, out: Path) -> None:
         os.rename(out, old)
         os.rename(stage, out)
         stage = old
-    shutil.rmtree(stage, ignore_errors=True)
+    if stage.is_symlink():  # out was a link: the link goes, never what it points to
+        stage.unlink()
+    else:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 @contextlib.contextmanager
@@ -83,14 +91,25 @@ def staged(out: Path, append: bool, notes: list[str]) -> Iterator[Path]:
     stage = staging_path(out)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        stage.mkdir(exist_ok=True)
+        stage.mkdir()
+        mark(stage, STAGING_MARKER)
+    except FileExistsError:
+        pass
     except OSError as error:
         raise DataError(Problem(f"cannot create the staging folder {stage}: {error.strerror}")) from None
+    refuse_link(stage, "import staging folder")
+    if not stage.is_dir():
+        raise DataError(Problem(f"{stage} exists and is not a folder; remove it and rerun"))
     fd = _lock(stage)
     if fd is None:
         raise DataError(Problem(f"another import into {out} is running (it holds {stage}); wait for it to finish"))
     try:
-        leftovers = list(stage.iterdir())
+        if not is_marked(stage, STAGING_MARKER):
+            raise UnsafePath(
+                f"{stage} exists but was not made by a clue-ai import (it has no {STAGING_MARKER}); "
+                "nothing was deleted: move it away and rerun"
+            )
+        leftovers = [path for path in stage.iterdir() if path.name != STAGING_MARKER]
         if leftovers:
             notes.append(f"removed {stage}, left by an interrupted import")
             for path in leftovers:
@@ -108,6 +127,8 @@ def staged(out: Path, append: bool, notes: list[str]) -> Iterator[Path]:
                     _link_or_copy(str(path), str(stage / path.name))
         yield stage
         _move_into_place(stage, out)
+    except UnsafePath:
+        raise
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
