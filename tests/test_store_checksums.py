@@ -109,3 +109,21 @@ def test_cache_verify_command(filled):
     assert fixed.exit_code == 0 and json.loads(fixed.stdout)["removed"] == 1
     missing = runner.invoke(main, ["cache", "verify", "--cache", str(root / "nowhere")])
     assert missing.exit_code == 1 and "no feature store" in missing.output
+
+
+def test_verify_reports_the_store_version_it_checks(filled):
+    root, _, _ = filled
+    result = CliRunner().invoke(main, ["cache", "verify", "--cache", str(root)])
+    assert result.exit_code == 0 and "this store is version 2" in result.stdout
+    assert "(store version 1)" not in result.stdout
+
+
+def test_fix_never_deletes_through_a_symlinked_context(filled, tmp_path):
+    root, _, _ = filled
+    elsewhere = tmp_path / "elsewhere"
+    (elsewhere / "ep0").mkdir(parents=True)
+    (elsewhere / "ep0" / "precious.npz").write_bytes(b"not a store entry")
+    (root / "visual" / ("0" * 32)).symlink_to(elsewhere)
+    result = CliRunner().invoke(main, ["cache", "verify", "--cache", str(root), "--fix"])
+    assert result.exit_code == 1 and "is a symbolic link" in result.output
+    assert (elsewhere / "ep0" / "precious.npz").read_bytes() == b"not a store entry"

@@ -32,7 +32,7 @@ def verify_command(cache: Path | None, fix: bool, as_json: bool) -> None:
 
     Deleted entries are recomputed by the next run that needs them.
     """
-    from clue_ai.features.store import default_cache_dir, verify_store
+    from clue_ai.features.store import STORE_VERSION, default_cache_dir, verify_store
 
     root = cache or default_cache_dir()
     if not root.is_dir():
@@ -45,7 +45,8 @@ def verify_command(cache: Path | None, fix: bool, as_json: bool) -> None:
         cli.out.print(
             f"{root}: {report.entries} entries verified ({report.bytes / 1e6:.1f} MB), {len(report.corrupt)} corrupt, "
             f"{len(report.bad_keys)} bad keys, {len(report.stale_temporaries)} stale temporary files, "
-            f"{report.unchecked} unchecked (store version 1)" + (f"; removed {report.removed} files" if fix else ""),
+            f"{report.unchecked} unchecked old entries (.npy of store version 1; this store is version {STORE_VERSION})"
+            + (f"; removed {report.removed} files" if fix else ""),
             markup=False,
         )
         for path in (*report.corrupt, *report.bad_keys, *report.stale_temporaries):

@@ -46,6 +46,7 @@ from clue_ai.data import manifest
 from clue_ai.data.episode import MODALITIES, Episode
 from clue_ai.data.validate import episode_problems, label_message
 from clue_ai.errors import DataError, Problem
+from clue_ai.owned import refuse_link
 
 FORMAT_NAME = "clue-ai-native"
 FORMAT_VERSION = 1
@@ -398,6 +399,7 @@ class DatasetWriter:
         if problems:
             raise DataError(problems)
         target = self.root / episode.id
+        refuse_link(target, "episode folder")
         if target.exists() and not overwrite:
             raise DataError(Problem("episode already exists in the dataset", episode=episode.id))
         staging = self.root / f"{PARTIAL_PREFIX}{episode.id}-{uuid.uuid4().hex[:8]}"
@@ -484,8 +486,11 @@ REFINALISE = "check it with `clue-ai dataset check {root}`, then accept it with 
 
 
 def remove_partials(root: Path) -> None:
-    """Delete the ``.partial-*`` folders that interrupted episode writes leave behind."""
-    for partial in root.glob(f"{PARTIAL_PREFIX}*"):
+    """Delete the ``.partial-*`` folders that interrupted episode writes leave behind (refusing a link there)."""
+    partials = list(root.glob(f"{PARTIAL_PREFIX}*"))
+    for partial in partials:
+        refuse_link(partial, "unfinished episode folder")
+    for partial in partials:
         shutil.rmtree(partial, ignore_errors=True)
 
 

@@ -75,6 +75,7 @@ from clue_ai.preprocess import (
     mfcc_features,
     sampled_indices,
 )
+from clue_ai.owned import refuse_link
 from clue_ai.settings import default_cache_dir, default_device  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
@@ -439,7 +440,11 @@ def verify_store(root: str | Path, fix: bool = False) -> StoreReport:
     report = StoreReport(str(root))
     now = time.time()
     damaged: list[Path] = []
-    for context in sorted(path for kind in ("visual", "mfcc") for path in (root / kind).glob("*") if path.is_dir()):
+    for kind in ("visual", "mfcc"):
+        refuse_link(root / kind, "feature-store folder")
+    contexts = sorted(path for kind in ("visual", "mfcc") for path in (root / kind).glob("*") if path.is_dir())
+    for context in contexts:
+        refuse_link(context, "feature-store context folder")  # never read, nor clean, through a link
         if not _key_matches(context):
             report.bad_keys.append(str((context / "key.json").relative_to(root)))
             if (context / "key.json").is_file():
