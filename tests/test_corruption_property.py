@@ -189,3 +189,39 @@ def test_a_corrupted_episode_is_refused_with_its_file_named_or_works(template, d
                 Dataset.open(root)  # still refused: finalise changed nothing
     finally:
         shutil.rmtree(work)
+
+
+@pytest.fixture(scope="module")
+def jpeg_template() -> Path:
+    root = Path(tempfile.mkdtemp(prefix="clue-corrupt-jpg-")) / "ds"
+    episodes = [make_episode(EPISODE, "SAFE", seed=1, n_frames=4, size=(16, 16), sample_rate=1000, proprio_hz=10)]
+    write_dataset(root, episodes, classes=["SAFE", "LOC"], frame_codec="jpg")
+    yield root
+    shutil.rmtree(root.parent)
+
+
+STREAM_FILES = [*FILES, "frames/000001.jpg"]  # every stream's files, a JPEG frame among them
+
+
+@settings(max_examples=40, deadline=None, database=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_a_truncated_file_of_any_stream_is_refused_by_check_and_finalise(template, jpeg_template, data):
+    name = data.draw(st.sampled_from(STREAM_FILES))
+    work = Path(tempfile.mkdtemp(prefix="clue-trunc-"))
+    try:
+        root = work / "ds"
+        shutil.copytree(jpeg_template if name.endswith(".jpg") else template, root)
+        path = root / EPISODE / name
+        content = path.read_bytes()
+        if name.endswith(".csv"):  # cut after a row: a shortened last number would still be a valid row
+            cut = data.draw(st.sampled_from([i + 1 for i, byte in enumerate(content[:-1]) if byte == ord("\n")]))
+        else:
+            cut = data.draw(st.integers(0, len(content) - 1))
+        path.write_bytes(content[:cut])
+        changed = f"{EPISODE}/{name}"
+        for command in ("check", "finalise"):
+            result = CliRunner().invoke(main, ["-q", "dataset", command, str(root)])
+            no_traceback(result)
+            assert result.exit_code == 1 and changed in result.output, (command, result.output)
+    finally:
+        shutil.rmtree(work)

@@ -42,7 +42,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, ValidationError, field_validator
 from scipy.io import wavfile
 
-from clue_ai.data import manifest
+from clue_ai.data import images, manifest
 from clue_ai.data.episode import MODALITIES, Episode
 from clue_ai.data.validate import episode_problems, label_message
 from clue_ai.errors import DataError, Problem
@@ -219,9 +219,9 @@ def read_image(path: Path, episode: str, relpath: str, depth: bool = False) -> n
     """Decode one stored image (RGB uint8, or uint16 depth), naming the file when it cannot."""
     if not path.is_file():
         raise DataError(Problem("file is missing", episode=episode, file=relpath))
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    image, why = images.decode(path.read_bytes())
     if image is None:
-        raise DataError(Problem("cannot decode image (corrupt or not an image)", episode=episode, file=relpath))
+        raise DataError(Problem(why, episode=episode, file=relpath))
     if depth:
         if image.ndim != 2 or image.dtype != np.uint16:
             raise DataError(

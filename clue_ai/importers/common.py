@@ -24,7 +24,7 @@ import numpy as np
 import soundfile as sf
 
 from clue_ai import __version__
-from clue_ai.data import Dataset, DatasetWriter, Episode
+from clue_ai.data import Dataset, DatasetWriter, Episode, images
 from clue_ai.data.native import DATASET_FILE
 from clue_ai.data.validate import EPISODE_ID
 from clue_ai.errors import ConfigError, DataError, Problem
@@ -381,9 +381,9 @@ def read_image_file(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray
     """Decode an image file as stored (OpenCV channel order), naming the file when it cannot."""
     if not path.is_file():
         raise DataError(Problem("image file is missing", file=str(path)))
-    image = cv2.imread(str(path), flags)
+    image, why = images.decode(path.read_bytes(), flags)
     if image is None:
-        raise DataError(Problem("cannot decode image (corrupt or not an image)", file=str(path)))
+        raise DataError(Problem(why, file=str(path)))
     return image
 
 

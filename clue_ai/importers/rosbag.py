@@ -29,7 +29,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag1 import ReaderError as ReaderError1
 from rosbags.rosbag2 import ReaderError as ReaderError2
 
-from clue_ai.data import Episode
+from clue_ai.data import Episode, images
 from clue_ai.errors import ConfigError, DataError, Problem
 from clue_ai.importers.common import (
     ImportPlan,
@@ -279,9 +279,9 @@ def decode_image(item: tuple[str, Any], where: str) -> np.ndarray:
     """A stored Image or CompressedImage payload as RGB uint8."""
     kind, msg = item
     if kind == "compressed":
-        image = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_UNCHANGED)
+        image, why = images.decode(bytes(msg.data))
         if image is None:
-            raise DataError(Problem(f"cannot decode compressed image (format {msg.format!r})", file=where))
+            raise DataError(Problem(f"{why} (compressed, format {msg.format!r})", file=where))
         return to_rgb(image, "bgr", where)
     if msg.encoding not in ENCODINGS:
         raise DataError(
