@@ -84,16 +84,40 @@ def test_classes_edited_in_dataset_yaml_are_refused(ds):
         Dataset.open(ds)
 
 
-def test_unchanged_open_hashes_nothing_and_a_touched_file_once(ds, monkeypatch):
+def test_unchanged_open_hashes_only_metadata_and_a_touched_file_once(ds, monkeypatch):
+    metadata = sorted(["meta.json", "frames.csv"] * 4)  # tiny, hashed on every open; media files by stat
     time.sleep(0.02)  # past the manifest's timestamp tick: no entry is racily clean
     Dataset.open(ds)  # refreshes entries written in the same tick as the manifest
-    assert hashes_during(monkeypatch, lambda: Dataset.open(ds)) == []
+    written = (ds / "manifest.json").stat().st_mtime_ns
+    assert sorted(hashes_during(monkeypatch, lambda: Dataset.open(ds))) == metadata
+    assert (ds / "manifest.json").stat().st_mtime_ns == written  # an unchanged open writes nothing
     stamp = time.time_ns()
     os.utime(ds / "e1" / "proprio.csv", ns=(stamp, stamp))  # same bytes, new mtime
-    assert hashes_during(monkeypatch, lambda: Dataset.open(ds)) == ["proprio.csv"]
+    assert sorted(hashes_during(monkeypatch, lambda: Dataset.open(ds))) == sorted([*metadata, "proprio.csv"])
     time.sleep(0.02)
     Dataset.open(ds)
-    assert hashes_during(monkeypatch, lambda: Dataset.open(ds)) == []
+    assert sorted(hashes_during(monkeypatch, lambda: Dataset.open(ds))) == metadata
+
+
+def test_a_label_edited_keeping_size_and_mtime_is_refused_until_refinalised(ds):
+    meta_path = ds / "e1" / "meta.json"
+    old = time.time_ns() - 10**10
+    os.utime(meta_path, ns=(old, old))
+    before = Dataset.open(ds).fingerprint  # records the old mtime: the manifest now vouches for it by stat
+    text = meta_path.read_text()
+    edited = text.replace('"label": "LOC"', '"label": "DIS"')
+    assert edited != text and len(edited) == len(text)
+    meta_path.write_text(edited)
+    os.utime(meta_path, ns=(old, old))
+    with pytest.raises(DataError, match=r"^e1/meta.json: .*modified e1/meta.json"):
+        Dataset.open(ds)
+    runner = CliRunner()
+    for args in (["dataset", "info", str(ds)], ["train", str(ds), "--method", "ipca-hmm", "--out", str(ds.parent / "m")]):
+        result = runner.invoke(main, ["-q", *args])
+        assert result.exit_code == 1 and "modified e1/meta.json" in result.output, result.output
+    assert runner.invoke(main, ["-q", "dataset", "finalise", str(ds)]).exit_code == 0
+    after = Dataset.open(ds)
+    assert after.fingerprint != before and after.labels[1] == "DIS"
 
 
 def test_a_dataset_without_manifest_is_verified_in_full_once(ds):

@@ -4,7 +4,9 @@
 file's size, modification time and SHA-256, and the fingerprint they add up to. Verifying a dataset
 then costs one ``stat`` per file: as git's index does, a file's hash is recomputed only when its size
 or mtime differs from the manifest's, or when its mtime is not older than the manifest itself (a
-"racily clean" file, changed in the same timestamp tick as the manifest was written). The fingerprint
+"racily clean" file, changed in the same timestamp tick as the manifest was written). Episode metadata
+(``meta.json``, which holds the label, and ``frames.csv``) is tiny and decides what an episode *is*, so it is
+hashed on every open: an edit that keeps its size and mtime is refused too. The fingerprint
 is a function of the per-file hashes (and the header), so a verified manifest gives the verified fingerprint
 without recomputing it.
 """
@@ -21,6 +23,7 @@ from pathlib import Path
 
 MANIFEST_FILE = "manifest.json"
 MANIFEST_VERSION = 1
+METADATA_FILES = frozenset({"meta.json", "frames.csv"})  # tiny: an edit that keeps size and mtime is still seen
 
 
 @dataclass(frozen=True)
@@ -159,8 +162,19 @@ def save(root: Path, fingerprint: str, head: dict, files: Mapping[str, FileEntry
     os.replace(tmp, root / MANIFEST_FILE)
 
 
-def _trusted(entry: FileEntry | None, stat: tuple[int, int], manifest: Manifest) -> bool:
+def is_metadata(relpath: str) -> bool:
+    """Whether a dataset file is an episode's small metadata (its label, its frame index): hashed on every open."""
+    return relpath.rsplit("/", 1)[-1] in METADATA_FILES
+
+
+def _stat_clean(entry: FileEntry | None, stat: tuple[int, int], manifest: Manifest) -> bool:
+    """Whether ``stat`` is the entry's, recorded before the manifest was written (not "racily clean")."""
     return entry is not None and (entry.size, entry.mtime_ns) == stat and entry.mtime_ns < manifest.written_ns
+
+
+def _trusted(relpath: str, entry: FileEntry | None, stat: tuple[int, int], manifest: Manifest) -> bool:
+    """Whether the entry vouches for the file without reading it: media files by stat, metadata never."""
+    return not is_metadata(relpath) and _stat_clean(entry, stat, manifest)
 
 
 def build(root: Path, previous: Manifest | None = None) -> dict[str, FileEntry]:
@@ -168,7 +182,7 @@ def build(root: Path, previous: Manifest | None = None) -> dict[str, FileEntry]:
     entries = {}
     for relpath, stat in scan(root).items():
         old = previous.files.get(relpath) if previous else None
-        if previous is not None and _trusted(old, stat, previous):
+        if previous is not None and _trusted(relpath, old, stat, previous):
             entries[relpath] = old
         else:
             entries[relpath] = FileEntry(*stat, file_sha256(root / relpath))
@@ -199,12 +213,13 @@ def verify(root: Path, manifest: Manifest) -> tuple[dict[str, FileEntry], Change
         old = manifest.files.get(relpath)
         if old is None:
             continue
-        if _trusted(old, stat, manifest):
+        if _trusted(relpath, old, stat, manifest):
             entries[relpath] = old
             continue
-        rehashed = True
         entries[relpath] = FileEntry(*stat, file_sha256(root / relpath))
         if entries[relpath].sha256 != old.sha256:
             changes.modified.append(relpath)
+        elif not _stat_clean(old, stat, manifest):
+            rehashed = True
     changes.modified.sort()
     return entries, changes, rehashed
