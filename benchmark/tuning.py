@@ -1,7 +1,8 @@
 """Hyperparameter tuning with Optuna, scored by cross-validation inside the training split.
 
 * **What is tuned.** The method's ``search_space(trial)`` suggests parameter overrides; fixed
-  overrides (``--set``) are applied on top and never tuned.
+  overrides (``--set``) are applied on top and never tuned: a suggestion of a fixed parameter gets its
+  value without sampling (:class:`FixedAware`), so trials list only what was sampled.
 * **The objective.** For the seed's stratified train/test split (:mod:`clue_ai.splits`, the same
   split every benchmark run uses), a stratified ``folds``-fold cross-validation of the *training*
   episodes only (scikit-learn's ``StratifiedKFold``, seeded): the mean weighted F1 over the folds.
@@ -137,6 +138,31 @@ def cross_validated_f1(
     return float(np.mean(scores)), scores
 
 
+class FixedAware:
+    """An Optuna trial that answers a fixed parameter's suggestion with its value instead of sampling it, so
+    a ``--set`` parameter is neither drawn nor listed among the trial's sampled parameters."""
+
+    def __init__(self, trial: optuna.Trial, fixed: Mapping[str, Any]):
+        self._trial, self._fixed = trial, fixed
+
+    def _suggest(self, kind: str, name: str, *args: Any, **kwargs: Any) -> Any:
+        if name in self._fixed:
+            return self._fixed[name]
+        return getattr(self._trial, kind)(name, *args, **kwargs)
+
+    def suggest_float(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        return self._suggest("suggest_float", name, *args, **kwargs)
+
+    def suggest_int(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        return self._suggest("suggest_int", name, *args, **kwargs)
+
+    def suggest_categorical(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        return self._suggest("suggest_categorical", name, *args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:  # report, should_prune, number, ...: the trial's own
+        return getattr(self._trial, name)
+
+
 def tune(settings: TuneSettings, tags: Mapping[str, str] | None = None) -> optuna.Study:
     """Run (or continue) the study; every trial is logged to MLflow."""
     method_cls = get_method(settings.method)
@@ -158,7 +184,8 @@ def tune(settings: TuneSettings, tags: Mapping[str, str] | None = None) -> optun
     callbacks = [MlflowTrialLogger(Tracker(resolve_tracking_uri(settings.tracking_uri)), settings.study_name, run_tags)]
 
     def objective(trial: optuna.Trial) -> float:
-        params = {**method_cls.search_space(trial), **(settings.overrides or {})}
+        fixed = settings.overrides or {}
+        params = {**method_cls.search_space(FixedAware(trial, fixed)), **fixed}
         validate_params(method_cls, params)
         trial.set_user_attr("sampler_seed", sampler_seed)
         value, folds = cross_validated_f1(settings, params, dataset, trial)
@@ -216,6 +243,7 @@ def describe(study: optuna.Study) -> dict[str, Any]:
 
 __all__ = [
     "DEFAULT_JOURNAL",
+    "FixedAware",
     "MlflowTrialLogger",
     "TuneSettings",
     "best_overrides",

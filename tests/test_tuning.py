@@ -15,7 +15,7 @@ from click.testing import CliRunner
 from mlflow.tracking import MlflowClient
 
 from benchmark.settings import TuneSettings
-from benchmark.tuning import cross_validated_f1, load_overrides, open_storage, training_split, tune
+from benchmark.tuning import FixedAware, cross_validated_f1, load_overrides, open_storage, training_split, tune
 from clue_ai.cli import main
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
@@ -113,6 +113,15 @@ def test_restarted_study_continues(gripper_dataset, tmp_path):
     tune(settings_for(gripper_dataset, tmp_path, n_trials=1))
     study = tune(settings_for(gripper_dataset, tmp_path, n_trials=1))
     assert len(study.trials) == 2
+    fixed_and_tunable = {"batch_size", "fusion_hidden"}  # in clue-ai's search space, fixed by FAST
+    assert all(set(t.params) and not set(t.params) & fixed_and_tunable for t in study.trials)
+
+
+def test_a_fixed_parameter_is_not_sampled():
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    trial = study.ask()
+    params = get_method("ipca-hmm").search_space(FixedAware(trial, {"audio_weight": 0.0}))
+    assert params["audio_weight"] == 0.0 and set(trial.params) == {"n_components", "temperature"}
 
 
 def test_two_processes_share_one_study(gripper_dataset, tmp_path, mlflow_server):
