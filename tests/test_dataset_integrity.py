@@ -112,7 +112,10 @@ def test_a_label_edited_keeping_size_and_mtime_is_refused_until_refinalised(ds):
     with pytest.raises(DataError, match=r"^e1/meta.json: .*modified e1/meta.json"):
         Dataset.open(ds)
     runner = CliRunner()
-    for args in (["dataset", "info", str(ds)], ["train", str(ds), "--method", "ipca-hmm", "--out", str(ds.parent / "m")]):
+    for args in (
+        ["dataset", "info", str(ds)],
+        ["train", str(ds), "--method", "ipca-hmm", "--out", str(ds.parent / "m")],
+    ):
         result = runner.invoke(main, ["-q", *args])
         assert result.exit_code == 1 and "modified e1/meta.json" in result.output, result.output
     assert runner.invoke(main, ["-q", "dataset", "finalise", str(ds)]).exit_code == 0

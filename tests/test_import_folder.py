@@ -170,7 +170,6 @@ def test_a_staging_folder_clue_ai_did_not_make_is_not_cleared(recordings, tmp_pa
     assert (stage / "precious.txt").read_text() == "someone's" and not (tmp_path / "ds").exists()
 
 
-
 def test_a_truncated_jpeg_frame_is_refused_naming_it(recordings, tmp_path):
     frame = recordings / "trial-03" / "frames" / "f2.jpg"
     frame.write_bytes(frame.read_bytes()[: frame.stat().st_size // 2])

@@ -81,7 +81,7 @@ def test_an_object_array_in_state_npz_is_not_unpickled(tmp_path):
     np.lib.format.write_array(buffer, np.array([_Payload(sentinel)], dtype=object), allow_pickle=True)
     with zipfile.ZipFile(folder / STATE_ARRAYS, "w") as archive:
         archive.writestr("a0.npy", buffer.getvalue())
-    with pytest.raises(ConfigError, match="state.npz: cannot read"):
+    with pytest.raises(ConfigError, match=r"state\.npz: cannot read"):
         Method.load(folder)
     assert not sentinel.exists()
 

@@ -67,6 +67,7 @@ from clue_ai.features.backbones import (
     compile_trunk,
     resolve_weights,
 )
+from clue_ai.owned import refuse_link
 from clue_ai.preprocess import (
     PreprocessConfig,
     frame_image,
@@ -75,7 +76,6 @@ from clue_ai.preprocess import (
     mfcc_features,
     sampled_indices,
 )
-from clue_ai.owned import refuse_link
 from clue_ai.settings import default_cache_dir, default_device  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)

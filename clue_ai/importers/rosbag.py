@@ -22,7 +22,6 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import soundfile as sf
 from rosbags.highlevel import AnyReader, AnyReaderError
