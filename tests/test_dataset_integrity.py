@@ -164,6 +164,22 @@ def test_finalise_refuses_a_broken_dataset_and_changes_nothing(ds):
     assert "nothing was finalised" in result.output and (ds / "dataset.yaml").read_text() == before
 
 
+@pytest.mark.parametrize("codec", ["jpg", "png"])
+def test_a_frame_cut_to_half_its_bytes_is_refused_everywhere(tmp_path, codec):
+    episodes = [make_episode(f"e{i}", PAPER_CLASSES[i % 2], seed=i, size=(64, 96)) for i in range(2)]
+    root = write_dataset(tmp_path / "ds", episodes, frame_codec=codec)
+    relpath = f"e1/frames/000001.{codec}"
+    frame = root / relpath
+    frame.write_bytes(frame.read_bytes()[: frame.stat().st_size // 2])
+    expected = f"{relpath}: cannot decode image: truncated {'JPEG' if codec == 'jpg' else 'PNG'}"
+    for command in ("finalise", "check"):
+        result = CliRunner().invoke(main, ["-q", "dataset", command, str(root)])
+        assert result.exit_code == 1 and expected in result.output, (command, result.output)
+    _bless(root)  # as if an older build had finalised it: loading still refuses the frame
+    with pytest.raises(DataError, match=r"truncated"):
+        np.asarray(Dataset.open(root).load("e1").frames)
+
+
 # -- every stream checked against its metadata (issue 14, "what fails" 4) ----------------------
 
 
