@@ -91,24 +91,22 @@ def staged(out: Path, append: bool, notes: list[str]) -> Iterator[Path]:
     stage = staging_path(out)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        stage.mkdir()
-        mark(stage, STAGING_MARKER)
-    except FileExistsError:
-        pass
+        stage.mkdir(exist_ok=True)
     except OSError as error:
         raise DataError(Problem(f"cannot create the staging folder {stage}: {error.strerror}")) from None
     refuse_link(stage, "import staging folder")
-    if not stage.is_dir():
-        raise DataError(Problem(f"{stage} exists and is not a folder; remove it and rerun"))
     fd = _lock(stage)
     if fd is None:
         raise DataError(Problem(f"another import into {out} is running (it holds {stage}); wait for it to finish"))
-    try:
-        if not is_marked(stage, STAGING_MARKER):
+    if not is_marked(stage, STAGING_MARKER):
+        if any(stage.iterdir()):
+            os.close(fd)
             raise UnsafePath(
                 f"{stage} exists but was not made by a clue-ai import (it has no {STAGING_MARKER}); "
                 "nothing was deleted: move it away and rerun"
             )
+        mark(stage, STAGING_MARKER)  # new (or empty: nothing to lose)
+    try:
         leftovers = [path for path in stage.iterdir() if path.name != STAGING_MARKER]
         if leftovers:
             notes.append(f"removed {stage}, left by an interrupted import")
@@ -127,8 +125,6 @@ def staged(out: Path, append: bool, notes: list[str]) -> Iterator[Path]:
                     _link_or_copy(str(path), str(stage / path.name))
         yield stage
         _move_into_place(stage, out)
-    except UnsafePath:
-        raise
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise

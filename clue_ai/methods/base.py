@@ -277,7 +277,8 @@ class Method(ABC):
             method.classes_ = [str(c) for c in description["classes"]]
             method.preprocess_ = PreprocessConfig(**description["preprocess"])
         except (KeyError, TypeError, ValidationError) as error:
-            raise ConfigError(f"{description_path}: not a valid {name!r} model description ({error})") from None
+            first = str(error).splitlines()[0]
+            raise ConfigError(f"{description_path}: not a valid {name!r} model description ({first})") from None
         try:
             method._from_state(state)
         except (KeyError, TypeError, ValueError, IndexError) as error:
