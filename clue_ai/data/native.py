@@ -42,10 +42,11 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, ValidationError, field_validator
 from scipy.io import wavfile
 
-from clue_ai.data import manifest
+from clue_ai.data import images, manifest
 from clue_ai.data.episode import MODALITIES, Episode
 from clue_ai.data.validate import episode_problems, label_message
 from clue_ai.errors import DataError, Problem
+from clue_ai.owned import refuse_link
 
 FORMAT_NAME = "clue-ai-native"
 FORMAT_VERSION = 1
@@ -218,9 +219,9 @@ def read_image(path: Path, episode: str, relpath: str, depth: bool = False) -> n
     """Decode one stored image (RGB uint8, or uint16 depth), naming the file when it cannot."""
     if not path.is_file():
         raise DataError(Problem("file is missing", episode=episode, file=relpath))
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    image, why = images.decode(path.read_bytes())
     if image is None:
-        raise DataError(Problem("cannot decode image (corrupt or not an image)", episode=episode, file=relpath))
+        raise DataError(Problem(why, episode=episode, file=relpath))
     if depth:
         if image.ndim != 2 or image.dtype != np.uint16:
             raise DataError(
@@ -379,7 +380,7 @@ class DatasetWriter:
                 raise DataError(
                     Problem(f"cannot resume: classes {old.classes} differ from {self.info.classes}", file=DATASET_FILE)
                 )
-        elif self.root.exists() and any(self.root.iterdir()):
+        elif self.root.exists() and any(not p.name.startswith(".") for p in self.root.iterdir()):  # hidden: markers
             raise DataError(Problem(f"{self.root} exists, is not empty and holds no {DATASET_FILE}"))
         self.root.mkdir(parents=True, exist_ok=True)
         remove_partials(self.root)
@@ -398,6 +399,7 @@ class DatasetWriter:
         if problems:
             raise DataError(problems)
         target = self.root / episode.id
+        refuse_link(target, "episode folder")
         if target.exists() and not overwrite:
             raise DataError(Problem("episode already exists in the dataset", episode=episode.id))
         staging = self.root / f"{PARTIAL_PREFIX}{episode.id}-{uuid.uuid4().hex[:8]}"
@@ -484,8 +486,11 @@ REFINALISE = "check it with `clue-ai dataset check {root}`, then accept it with 
 
 
 def remove_partials(root: Path) -> None:
-    """Delete the ``.partial-*`` folders that interrupted episode writes leave behind."""
-    for partial in root.glob(f"{PARTIAL_PREFIX}*"):
+    """Delete the ``.partial-*`` folders that interrupted episode writes leave behind (refusing a link there)."""
+    partials = list(root.glob(f"{PARTIAL_PREFIX}*"))
+    for partial in partials:
+        refuse_link(partial, "unfinished episode folder")
+    for partial in partials:
         shutil.rmtree(partial, ignore_errors=True)
 
 
