@@ -161,6 +161,10 @@ class VioletLSTM(Method):
         self._mean: np.ndarray | None = None
         self._scale: np.ndarray | None = None
 
+    @property
+    def epochs(self) -> int:
+        return self.params.epochs
+
     @classmethod
     def search_space(cls, trial: Any) -> dict[str, Any]:
         return {

@@ -5,7 +5,8 @@ This is the unit of work the local process pool or a Dask cluster runs. It knows
 renderer. What a run records (the renderer reads nothing else):
 
 * metrics: ``fit_seconds``, ``extract_seconds``, ``train_seconds`` (fit minus extraction, what the
-  paper's time table measures), ``train_seconds_per_epoch`` when the method has ``epochs``,
+  paper's time table measures), ``train_seconds_per_epoch`` when the method has epochs
+  (:attr:`~clue_ai.methods.Method.epochs`),
   ``test_seconds`` (clean ``predict_proba``, extraction excluded), the clean test scores, and the
   scores at every noise level under ``noise_<p>/<metric>``;
 * artifacts: ``predictions.csv`` (every test episode at every noise level: label, prediction,
@@ -25,12 +26,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from benchmark.datasets import open_checked
+from benchmark.plan import RunConfig
 from benchmark.records import noise_key
-from benchmark.spec import RunConfig
 from benchmark.threads import apply_threads
-from benchmark.tracking import Tracker, flatten
-from clue_ai.data import Dataset
-from clue_ai.errors import ConfigError
+from benchmark.tracking import RunStore, flatten
 from clue_ai.features import FeatureStore
 from clue_ai.features.backbones import count_as_warned
 from clue_ai.methods import Method, make_method
@@ -69,16 +69,6 @@ def predictions_csv(evaluations: list[Evaluation]) -> bytes:
     return out.getvalue().encode()
 
 
-def open_checked(path: str, fingerprint: str) -> Dataset:
-    dataset = Dataset.open(path)
-    if dataset.fingerprint != fingerprint:
-        raise ConfigError(
-            f"dataset {path} changed since the run was planned "
-            f"(fingerprint {dataset.fingerprint}, expected {fingerprint})"
-        )
-    return dataset
-
-
 def execute_run(run: RunConfig, env: RunEnv) -> dict[str, float]:
     """Execute ``run`` and record it as a finished child run; returns its clean-test metrics."""
     if not logging.getLogger().handlers:  # a worker process: the driver's one format, once per process
@@ -87,7 +77,7 @@ def execute_run(run: RunConfig, env: RunEnv) -> dict[str, float]:
         configure_logging(env.quiet)
     count_as_warned(env.warned_backbones)
     apply_threads(env.threads)
-    tracker = Tracker(env.tracking_uri)
+    run_store = RunStore(env.tracking_uri)
     tags = {
         **env.tags,
         "config_hash": run.config_hash,
@@ -101,13 +91,13 @@ def execute_run(run: RunConfig, env: RunEnv) -> dict[str, float]:
         "device": env.device,
         "threads": str(env.threads),
     }
-    with tracker.child_run(env.experiment_id, env.parent_id, f"{run.variant} · seed {run.seed}", tags) as run_id:
-        params = flatten(run.model_dump(exclude={"spec", "variant", "class_map"}))
+    with run_store.child_run(env.experiment_id, env.parent_id, f"{run.variant} · seed {run.seed}", tags) as run_id:
+        params = flatten(run.model_dump(exclude={"spec_name", "variant", "class_map"}))
         params["class_map"] = json.dumps(run.class_map)  # its keys ("*") are not valid MLflow parameter names
-        tracker.log(run_id, params=params)
+        run_store.log(run_id, params=params)
         metrics, artifacts, extra_tags = fit_and_score(run, env)
-        tracker.log(run_id, metrics=metrics, tags=extra_tags)
-        tracker.log_files(run_id, artifacts)
+        run_store.log(run_id, metrics=metrics, tags=extra_tags)
+        run_store.log_files(run_id, artifacts)
     return metrics
 
 
@@ -122,7 +112,7 @@ def fit_and_score(run: RunConfig, env: RunEnv) -> tuple[dict[str, float], dict[s
     method = make_method(run.method, run.params)
     class_map = ClassMap(run.class_map) if run.class_map else None
     result = pipeline.run(method, run.seed, run.test_size, run.test_noise, test_dataset, class_map)
-    metrics = run_metrics(result, run.params.get("epochs"))
+    metrics = run_metrics(result, method.epochs)
     metrics["store_frames_extracted"] = store.stats.frames_extracted
     metrics["store_cache_hits"] = store.stats.cache_hits
     clean = result.evaluations[0]
@@ -139,7 +129,7 @@ def fit_and_score(run: RunConfig, env: RunEnv) -> tuple[dict[str, float], dict[s
     return metrics, artifacts, tags
 
 
-def run_metrics(result: RunResult, epochs: object) -> dict[str, float]:
+def run_metrics(result: RunResult, epochs: int | None) -> dict[str, float]:
     """The flat metrics of a run: timings, the clean (p = 0) scores and every noise level's."""
     clean = result.evaluations[0]
     metrics: dict[str, float] = {
@@ -151,7 +141,7 @@ def run_metrics(result: RunResult, epochs: object) -> dict[str, float]:
         "test_seconds": clean.seconds,
         **clean.scores.summary(),
     }
-    if isinstance(epochs, int) and epochs > 0:
+    if epochs:
         metrics["train_seconds_per_epoch"] = result.fit.train_seconds / epochs
     for evaluation in result.evaluations:
         metrics.update({f"{noise_key(evaluation.noise_p)}/{k}": v for k, v in evaluation.scores.summary().items()})

@@ -1,25 +1,26 @@
-"""Experiment specs: one YAML per paper table or figure, validated, scaled by a profile, expanded into runs.
+"""Experiment specs and profiles: their schema, loading from YAML, and validation against the registered methods.
 
-A spec names its dataset, seeds, split, the variants it compares (a registered method plus
+A spec (:class:`ExperimentSpec`, one YAML file: the suite's under ``benchmark/specs/``, or any file
+anywhere) names its dataset, seeds, split, the variants it compares (a registered method plus
 parameter overrides), the test-time noise levels and the outputs to render. A *profile* scales it:
-``paper`` (10 seeds, 40 epochs, the 249-episode dataset) or ``quick`` (minutes on a laptop CPU);
-see ``benchmark/profiles.yaml``. Expansion gives one :class:`RunConfig` per (variant, seed), each
-with a hash of everything that determines its result, so recorded runs are recognised and skipped.
+``paper`` (10 seeds, 40 epochs, the 249-episode dataset) or ``quick`` (minutes on a laptop CPU); see
+``benchmark/profiles.yaml``. A variant's parameters are the spec's, then the profile's for its method,
+then its own (:func:`merged_params`, the one place that order is written). Turning a spec into runs
+is :mod:`benchmark.plan`'s job.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-from collections.abc import Callable
+from collections.abc import Sequence
+from contextlib import suppress
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from clue_ai.errors import ConfigError
-from clue_ai.methods import Method, get_method, validate_params
+from clue_ai.methods import get_method, validate_params
 from clue_ai.preprocess import PreprocessConfig
 
 SPEC_DIR = Path(__file__).parent / "specs"
@@ -66,7 +67,9 @@ def checked_noise_levels(levels: list[float]) -> list[float]:
     return levels
 
 
-class Spec(_Strict):
+class ExperimentSpec(_Strict):
+    """One experiment (a paper table or figure, or a user's own): what runs, on which data, and what is drawn."""
+
     name: str = Field(pattern=r"^[a-z0-9_]+$")
     order: int = 100  # position in the report (the paper's order for the suite's specs)
     title: str
@@ -79,7 +82,7 @@ class Spec(_Strict):
     test_noise: list[float] = Field(default_factory=lambda: [0.0])
     test_dataset: str | None = None  # cross-dataset: train on every episode of `dataset`, test on all of this one
     class_map: dict[str, str] | None = None  # model class -> test class ("*": every other), for test_dataset
-    reference: str | None = None  # the variant every row is compared with (default: the full CLUE-AI model)
+    reference: str | None = None  # the variant every row is compared with (default: see reference_among)
     variants: list[Variant] = Field(min_length=1)
     outputs: list[Output] = Field(default_factory=list)
 
@@ -98,7 +101,7 @@ class Spec(_Strict):
         return variants
 
     @model_validator(mode="after")
-    def _outputs_name_variants(self) -> Spec:
+    def _outputs_name_variants(self) -> ExperimentSpec:
         labels = [v.label for v in self.variants]
         for output in self.outputs:
             missing = [v for v in output.variants or [] if v not in labels]
@@ -109,6 +112,25 @@ class Spec(_Strict):
         if self.class_map is not None and self.test_dataset is None:
             raise ValueError("class_map maps the model's classes onto a test_dataset's: give test_dataset too")
         return self
+
+    def method_of(self, variant: Variant) -> str:
+        """The registered method ``variant`` runs: its own, else the spec's."""
+        return variant.method or self.method
+
+    def reference_among(self, labels: Sequence[str]) -> tuple[str, str | None]:
+        """The row the rows ``labels`` are compared with, and why, in words, when the spec does not say.
+
+        The spec's ``reference:`` key when it has one (no reason: the spec says it); else the first
+        variant among ``labels`` whose method is a natural reference (:attr:`clue_ai.methods.Method.natural_reference`,
+        the framework's own model) run without overrides; else the first of ``labels``.
+        """
+        if self.reference is not None:
+            return self.reference, None
+        for variant in self.variants:
+            method = self.method_of(variant)
+            if variant.label in labels and not variant.params and get_method(method).natural_reference:
+                return variant.label, f"reference: the first {method} variant without overrides"
+        return labels[0], "reference: the first variant"
 
 
 class DatasetSource(_Strict):
@@ -126,46 +148,48 @@ class Profile(_Strict):
     test_noise: list[float] | None = None  # replaces a noise sweep's levels (specs with one level keep it)
     require_pretrained: bool = False  # refuse to start when a backbone would run with random weights
     description: str = ""
+    _origin: str = PrivateAttr("the profile")  # where it was read from, for error messages
 
     @field_validator("test_noise")
     @classmethod
     def _noise_levels(cls, levels: list[float] | None) -> list[float] | None:
         return None if levels is None else checked_noise_levels(levels)
 
-
-class RunConfig(BaseModel):
-    """One independent run: a variant on one seed. Everything that determines its result is here."""
-
-    model_config = ConfigDict(frozen=True)
-
-    spec: str
-    variant: str
-    method: str
-    params: dict[str, Any]
-    weights: dict[str, Any] = Field(default_factory=dict)  # the resolved backbone weights (file hash or random seed)
-    seed: int
-    dataset_path: str
-    dataset_fingerprint: str
-    test_size: float
-    preprocess: dict[str, Any]
-    test_noise: list[float]
-    test_dataset_path: str | None = None
-    test_dataset_fingerprint: str | None = None
-    class_map: dict[str, str] | None = None
-    explain_class: str | None = None
-    profile: str
-
     @property
-    def config_hash(self) -> str:
-        """SHA-256 of the result-determining fields (not the spec or profile name, not paths)."""
-        keyed = self.model_dump(exclude={"spec", "variant", "profile", "dataset_path", "test_dataset_path"})
-        return hashlib.sha256(json.dumps(keyed, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    def origin(self) -> str:
+        """The profile in words, with its file: what to edit when its parameters are wrong."""
+        return self._origin
 
-    @property
-    def variant_hash(self) -> str:
-        """Identifies the variant across its seeds (the parent run)."""
-        keyed = self.model_dump(exclude={"spec", "variant", "profile", "dataset_path", "test_dataset_path", "seed"})
-        return hashlib.sha256(json.dumps(keyed, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    def located(self, origin: str) -> Profile:
+        self._origin = origin
+        return self
+
+
+def merged_params(spec: ExperimentSpec, variant: Variant, profile: Profile | None = None) -> dict[str, Any]:
+    """A variant's parameter overrides: the spec's shared ``params``, then the profile's for the variant's
+    method, then the variant's own; a later layer wins."""
+    scaled = profile.params.get(spec.method_of(variant), {}) if profile is not None else {}
+    return {**spec.params, **scaled, **variant.params}
+
+
+def variant_params(spec: ExperimentSpec, variant: Variant, profile: Profile | None = None) -> BaseModel:
+    """The variant's complete, validated parameters under ``profile``.
+
+    A :class:`ConfigError` says what to fix: ``variant 'LABEL': ...`` when the spec's own parameters
+    (or its method) are wrong, ``<the profile and its file>: params.METHOD: ...`` when only the
+    profile's parameters make them so.
+    """
+    try:
+        method = get_method(spec.method_of(variant))
+        own = validate_params(method, merged_params(spec, variant))
+    except ConfigError as error:
+        raise ConfigError(f"variant {variant.label!r}: {error}") from None
+    if profile is None:
+        return own
+    try:
+        return validate_params(method, merged_params(spec, variant, profile))
+    except ConfigError as error:
+        raise ConfigError(f"{profile.origin}: params.{error}") from None
 
 
 def _format_errors(error: ValidationError, file: str) -> list[str]:
@@ -184,7 +208,7 @@ def _read_yaml(path: Path) -> Any:
 def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
     raw = _read_yaml(path) or {}
     try:
-        return {name: Profile(**body) for name, body in raw.items()}
+        return {name: Profile(**body).located(f"profile {name!r} of {path}") for name, body in raw.items()}
     except ValidationError as error:
         raise ConfigError("\n".join(_format_errors(error, str(path)))) from None
 
@@ -195,7 +219,7 @@ def load_profile(name_or_path: str) -> Profile:
     if path.suffix in (".yaml", ".yml"):
         raw = _read_yaml(path) or {}
         try:
-            return Profile(**raw)
+            return Profile(**raw).located(f"profile file {path}")
         except ValidationError as error:
             raise ConfigError("\n".join(_format_errors(error, str(path)))) from None
     profiles = load_profiles()
@@ -225,19 +249,21 @@ def suite_specs() -> list[str]:
     return [name for _, name in sorted(named)]
 
 
-def spec_problems(path: Path) -> tuple[Spec | None, list[str]]:
+def spec_problems(path: Path, profile: Profile | None = None) -> tuple[ExperimentSpec | None, list[str]]:
     """The parsed spec and every problem with it: schema, unknown methods, invalid parameters.
 
-    A schema error does not hide the variants' own problems: those are checked on the raw YAML too.
+    With ``profile``, every variant's parameters are checked as a run would merge them (spec, profile,
+    variant), and a problem only the profile causes names the profile's file. A schema error does not
+    hide the variants' own problems: the well-formed variants are checked on the raw YAML too.
     """
     raw = _read_yaml(path)
     if not isinstance(raw, dict):
         return None, [f"{path}: a spec must be a mapping of fields"]
     try:
-        spec = Spec(**raw)
+        spec = ExperimentSpec(**raw)
     except ValidationError as error:
-        return None, _format_errors(error, str(path)) + _variant_problems(path, raw)
-    problems = _variant_problems(path, raw)
+        return None, _format_errors(error, str(path)) + _variant_problems(path, _well_formed_part(raw), profile)
+    problems = _variant_problems(path, spec, profile)
     try:
         PreprocessConfig(**spec.preprocess)
     except ValidationError as error:
@@ -245,27 +271,35 @@ def spec_problems(path: Path) -> tuple[Spec | None, list[str]]:
     return spec, problems
 
 
-def _variant_problems(path: Path, raw: dict[str, Any]) -> list[str]:
-    """Unknown methods and invalid parameters of the variants that are themselves well formed."""
-    shared = raw.get("params") if isinstance(raw.get("params"), dict) else {}
-    default_method = raw.get("method") if isinstance(raw.get("method"), str) else Spec.model_fields["method"].default
-    problems = []
+def _well_formed_part(raw: dict[str, Any]) -> ExperimentSpec:
+    """The shared method and parameters and the well-formed variants of a spec that fails its schema, unvalidated."""
+    variants = []
     for item in raw.get("variants") if isinstance(raw.get("variants"), list) else []:
+        with suppress(TypeError, ValidationError):  # a malformed variant is reported by the schema
+            variants.append(Variant(**item))
+    fields: dict[str, Any] = {"variants": variants}
+    if isinstance(raw.get("params"), dict):
+        fields["params"] = raw["params"]
+    if isinstance(raw.get("method"), str):
+        fields["method"] = raw["method"]
+    return ExperimentSpec.model_construct(**fields)
+
+
+def _variant_problems(path: Path, spec: ExperimentSpec, profile: Profile | None) -> list[str]:
+    """Unknown methods and invalid parameters of the spec's variants; a profile's problem once, however
+    many variants it reaches."""
+    problems: list[str] = []
+    for variant in spec.variants:
         try:
-            variant = Variant(**item) if isinstance(item, dict) else None
-        except ValidationError:
-            variant = None  # already reported by the schema
-        if variant is None:
-            continue
-        try:
-            method = get_method(variant.method or default_method)
-            validate_params(method, {**shared, **variant.params})
+            variant_params(spec, variant, profile)
         except ConfigError as error:
-            problems.append(f"{path}: variant {variant.label!r}: {error}")
+            message = f"{path}: {error}" if str(error).startswith("variant ") else str(error)
+            if message not in problems:
+                problems.append(message)
     return problems
 
 
-def load_spec(name_or_path: str | Path) -> Spec:
+def load_spec(name_or_path: str | Path) -> ExperimentSpec:
     """A validated spec; a :class:`ConfigError` lists every problem at once."""
     path = resolve_spec_path(name_or_path)
     spec, problems = spec_problems(path)
@@ -274,89 +308,19 @@ def load_spec(name_or_path: str | Path) -> Spec:
     return spec
 
 
-def random_weight_methods(
-    specs: list[Spec], profile: Profile, resolve: Callable[[Method], dict[str, Any]]
-) -> list[str]:
-    """The variants (spec / label / backbone) whose configured method would fall back to random weights."""
-    found = []
-    for spec in specs:
-        for variant in spec.variants:
-            name = variant.method or spec.method
-            overrides = {**spec.params, **profile.params.get(name, {}), **variant.params}
-            method = get_method(name)(overrides)
-            weights = resolve(method)
-            if weights.get("weights") == "random" and overrides.get("pretrained") != "random":
-                found.append(f"{spec.name} / {variant.label} ({weights.get('backbone')})")
-    return found
-
-
-def expand(
-    spec: Spec,
-    profile_name: str,
-    profile: Profile,
-    dataset_path: Path,
-    fingerprint: str,
-    classes: list[str],
-    test_dataset: tuple[Path, str] | None = None,
-    weights_of: Callable[[Method], dict[str, Any]] = lambda method: {},
-) -> list[RunConfig]:
-    """The spec's runs under ``profile``: variants × seeds, parameters validated and completed with defaults.
-
-    ``test_dataset`` is the (path, fingerprint) of a cross-dataset spec's test data; ``weights_of``
-    resolves a configured method's pretrained weights (:meth:`Method.resolved_weights`), which are
-    part of every run's identity: new checkpoints make the affected runs execute again.
-    """
-    seeds = min(spec.seeds, profile.seeds) if profile.seeds else spec.seeds
-    noise = profile.test_noise if profile.test_noise is not None and len(spec.test_noise) > 1 else spec.test_noise
-    preprocess = PreprocessConfig(**spec.preprocess).model_dump(mode="json")
-    explain = next((o.target_class for o in spec.outputs if o.kind == "gradcam"), None)
-    if explain is not None and explain not in classes:
-        raise ConfigError(f"spec {spec.name}: gradcam class {explain!r} is not one of the dataset's classes {classes}")
-    runs = []
-    for variant in spec.variants:
-        method_name = variant.method or spec.method
-        method = get_method(method_name)
-        overrides = {**spec.params, **profile.params.get(method_name, {}), **variant.params}
-        validated = validate_params(method, overrides)
-        params = validated.model_dump(mode="json")
-        weights = weights_of(method(validated))
-        for seed in range(seeds):
-            runs.append(
-                RunConfig(
-                    spec=spec.name,
-                    variant=variant.label,
-                    method=method_name,
-                    params=params,
-                    weights=weights,
-                    seed=seed,
-                    dataset_path=str(dataset_path),
-                    dataset_fingerprint=fingerprint,
-                    test_size=profile.test_size or spec.test_size,
-                    preprocess=preprocess,
-                    test_noise=list(noise),
-                    test_dataset_path=str(test_dataset[0]) if test_dataset else None,
-                    test_dataset_fingerprint=test_dataset[1] if test_dataset else None,
-                    class_map=spec.class_map,
-                    explain_class=explain,
-                    profile=profile_name,
-                )
-            )
-    return runs
-
-
 __all__ = [
     "METRICS",
     "DatasetSource",
+    "ExperimentSpec",
     "Output",
     "Profile",
-    "RunConfig",
-    "Spec",
     "Variant",
-    "expand",
     "load_profile",
     "load_profiles",
     "load_spec",
+    "merged_params",
     "resolve_spec_path",
     "spec_problems",
     "suite_specs",
+    "variant_params",
 ]

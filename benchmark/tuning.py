@@ -39,7 +39,7 @@ from optuna.trial import FrozenTrial, TrialState
 from sklearn.model_selection import StratifiedKFold
 
 from benchmark.settings import TuneSettings
-from benchmark.tracking import Tracker, database_lock, resolve_tracking_uri
+from benchmark.tracking import RunStore, database_lock, resolve_tracking_uri
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
 from clue_ai.features import FeatureStore
@@ -69,13 +69,13 @@ class MlflowTrialLogger:
     """Optuna callback: one nested MLflow run per finished trial under the study's parent run.
 
     Written here because Optuna's own MLflowCallback is deprecated; it uses the suite's explicit
-    :class:`~benchmark.tracking.Tracker` so the tracking URI is never implicit.
+    :class:`~benchmark.tracking.RunStore` so the tracking URI is never implicit.
     """
 
-    def __init__(self, tracker: Tracker, study_name: str, tags: Mapping[str, str]):
-        self.tracker = tracker
-        self.experiment_id = tracker.experiment_id(f"tune-{study_name}")
-        self.parent_id = tracker.parent_run_id(self.experiment_id, study_name, f"study {study_name}", tags)
+    def __init__(self, run_store: RunStore, study_name: str, tags: Mapping[str, str]):
+        self.run_store = run_store
+        self.experiment_id = run_store.experiment_id(f"tune-{study_name}")
+        self.parent_id = run_store.parent_run_id(self.experiment_id, study_name, f"study {study_name}", tags)
 
     def __call__(self, study: optuna.Study, trial: FrozenTrial) -> None:
         tags = {
@@ -84,13 +84,13 @@ class MlflowTrialLogger:
             "config_hash": f"{study.study_name}:{trial.number}",
             "sampler_seed": str(trial.user_attrs.get("sampler_seed")),
         }
-        with self.tracker.child_run(self.experiment_id, self.parent_id, f"trial {trial.number}", tags) as run_id:
+        with self.run_store.child_run(self.experiment_id, self.parent_id, f"trial {trial.number}", tags) as run_id:
             metrics = {f"fold_{k}_f1": v for k, v in trial.user_attrs.get("fold_f1", {}).items()}
             if trial.value is not None:
                 metrics["cv_f1"] = trial.value
             metrics.update({f"epoch_value_{step}": v for step, v in trial.intermediate_values.items()})
             params = {k: str(v) for k, v in trial.params.items()}
-            self.tracker.log(run_id, params=params, metrics=metrics)
+            self.run_store.log(run_id, params=params, metrics=metrics)
 
 
 def training_split(settings: TuneSettings, dataset: Dataset) -> tuple[list[str], list[str]]:
@@ -155,7 +155,9 @@ def tune(settings: TuneSettings, tags: Mapping[str, str] | None = None) -> optun
     study.set_user_attr("method", settings.method)
     study.set_user_attr("dataset_fingerprint", dataset.fingerprint)
     run_tags = {**(tags or {}), "method": settings.method, "dataset_fingerprint": dataset.fingerprint}
-    callbacks = [MlflowTrialLogger(Tracker(resolve_tracking_uri(settings.tracking_uri)), settings.study_name, run_tags)]
+    callbacks = [
+        MlflowTrialLogger(RunStore(resolve_tracking_uri(settings.tracking_uri)), settings.study_name, run_tags)
+    ]
 
     def objective(trial: optuna.Trial) -> float:
         params = {**method_cls.search_space(trial), **(settings.overrides or {})}

@@ -11,12 +11,13 @@ import pytest
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
-from benchmark.tracking import CLAIM_PREFIX, Claims, Tracker, claim_name
+from benchmark.claims import CLAIM_PREFIX, Claims, claim_name
+from benchmark.tracking import RunStore
 
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> MlflowClient:
-    return Tracker(f"sqlite:///{tmp_path_factory.mktemp('claims') / 'mlflow.db'}").client  # migrated once
+    return RunStore(f"sqlite:///{tmp_path_factory.mktemp('claims') / 'mlflow.db'}").client  # migrated once
 
 
 @pytest.fixture

@@ -31,17 +31,17 @@ def test_repo_changes_sees_a_new_untracked_file_and_an_ignored_folder():
 
 
 def test_a_sqlite_store_keeps_artifacts_beside_itself_not_in_the_working_directory(tmp_path, monkeypatch):
-    from benchmark.tracking import Tracker
+    from benchmark.tracking import RunStore
 
     workdir = tmp_path / "elsewhere"
     workdir.mkdir()
     monkeypatch.chdir(workdir)  # MLflow's own default would be ./mlruns/<experiment id> here
-    tracker = Tracker(f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}")
-    experiment = tracker.experiment_id("probe")
-    run = tracker.client.create_run(experiment)
-    tracker.log_files(run.info.run_id, {"note.txt": b"hello"})
+    run_store = RunStore(f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}")
+    experiment = run_store.experiment_id("probe")
+    run = run_store.client.create_run(experiment)
+    run_store.log_files(run.info.run_id, {"note.txt": b"hello"})
     assert list(workdir.iterdir()) == []
-    assert tracker.read_artifact(run.info.run_id, "note.txt") == b"hello"
+    assert run_store.read_artifact(run.info.run_id, "note.txt") == b"hello"
     assert len(list((tmp_path / "store" / "mlartifacts" / "probe").rglob("note.txt"))) == 1
 
 

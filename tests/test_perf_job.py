@@ -8,28 +8,28 @@ import pytest
 
 from benchmark.perf import gpu_check
 from benchmark.perf.job import job_phases, markdown, simulation_span
-from benchmark.tracking import Tracker
+from benchmark.tracking import RunStore
 
 
-def record(tracker: Tracker, experiment: str, parent: str, metrics: dict, tags: dict) -> None:
+def record(run_store: RunStore, experiment: str, parent: str, metrics: dict, tags: dict) -> None:
     base = {"profile": "quick", "git_commit": "abc", "spec": "feature_extraction", "method": "clue-ai"}
-    with tracker.child_run(experiment, parent, "run", {**base, **tags}) as run_id:
-        tracker.log(run_id, params={"params.epochs": "2", "test_noise": "[0.0]"}, metrics=metrics)
+    with run_store.child_run(experiment, parent, "run", {**base, **tags}) as run_id:
+        run_store.log(run_id, params={"params.epochs": "2", "test_noise": "[0.0]"}, metrics=metrics)
         time.sleep(0.2)
 
 
 @pytest.fixture
 def store(tmp_path) -> str:
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
-    tracker = Tracker(uri)
-    experiment = tracker.experiment_id("feature_extraction")
-    parent = tracker.parent_run_id(experiment, "v", "VGG16", {"profile": "quick"})
+    run_store = RunStore(uri)
+    experiment = run_store.experiment_id("feature_extraction")
+    parent = run_store.parent_run_id(experiment, "v", "VGG16", {"profile": "quick"})
     metrics = {"fit_seconds": 0.02, "extract_seconds": 1.0, "train_seconds": 2.0, "test_seconds": 0.5}
-    record(tracker, experiment, parent, {**metrics, "train_seconds": 99.0}, {"git_commit": "old"})  # earlier
-    record(tracker, experiment, parent, {**metrics, "train_episodes": 4, "test_episodes": 2}, {})
-    record(tracker, experiment, parent, {**metrics, "extract_seconds": 0.0, "train_seconds": 3.0}, {})
-    record(tracker, experiment, parent, metrics, {"copied_from": "x"})  # copied: counted, not costed
-    record(tracker, experiment, parent, {**metrics, "train_seconds": 99.0}, {"profile": "paper"})  # other profile
+    record(run_store, experiment, parent, {**metrics, "train_seconds": 99.0}, {"git_commit": "old"})  # earlier
+    record(run_store, experiment, parent, {**metrics, "train_episodes": 4, "test_episodes": 2}, {})
+    record(run_store, experiment, parent, {**metrics, "extract_seconds": 0.0, "train_seconds": 3.0}, {})
+    record(run_store, experiment, parent, metrics, {"copied_from": "x"})  # copied: counted, not costed
+    record(run_store, experiment, parent, {**metrics, "train_seconds": 99.0}, {"profile": "paper"})  # other profile
     return uri
 
 
@@ -56,11 +56,11 @@ def test_no_records_says_so(tmp_path):
 
 
 def test_the_projection_scales_measured_costs_to_the_paper_profile():
-    from benchmark.spec import RunConfig
+    from benchmark.plan import RunConfig
 
     def run(backbone: str, seed: int, epochs: int = 40) -> RunConfig:
         params = {"backbone": backbone, "pooling": "auto", "epochs": epochs}
-        return RunConfig(spec="s", variant=backbone, method="clue-ai", params=params, seed=seed, dataset_path="d",
+        return RunConfig(spec_name="s", variant=backbone, method="clue-ai", params=params, seed=seed, dataset_path="d",
                          dataset_fingerprint="f", test_size=0.2, preprocess={}, test_noise=[0.0, 0.5],
                          profile="paper")  # fmt: skip
 

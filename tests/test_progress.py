@@ -7,9 +7,9 @@ import io
 from rich.console import Console
 from rich.progress import Progress
 
-from benchmark.runner import resolve_dataset
+from benchmark.datasets import resolve_dataset
 from benchmark.settings import BenchOptions
-from benchmark.spec import Profile, Spec
+from benchmark.spec import ExperimentSpec, Profile
 from clue_ai.cli.common import Ticker
 from clue_ai.data import Dataset
 
@@ -62,7 +62,7 @@ class _Recorder:
 def test_simulating_a_missing_profile_dataset_reports_its_episodes(tmp_path):
     simulate = {"counts": {"OTA": 1, "LOC": 1}, "width": 160, "height": 120}
     profile = Profile(datasets={"sim": {"path": "sim", "simulate": simulate}})
-    spec = Spec.model_validate(
+    spec = ExperimentSpec.model_validate(
         {"name": "s", "title": "t", "dataset": "sim", "method": "ipca-hmm", "variants": [{"label": "v"}]}
     )
     progress = _Recorder()

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from benchmark.spec import expand, load_profile, load_spec
+from benchmark.plan import expand
+from benchmark.spec import load_profile, load_spec
 
 CLASSES = ["SAFE", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA"]
 QUICK = {

@@ -15,7 +15,8 @@ import yaml
 from click.testing import CliRunner
 from mlflow.tracking import MlflowClient
 
-from benchmark.runner import plan, run_specs
+from benchmark.plan import plan
+from benchmark.runner import run_specs
 from benchmark.settings import BenchOptions
 from benchmark.spec import load_spec, suite_specs
 from benchmark.threads import default_threads

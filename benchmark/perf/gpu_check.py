@@ -184,7 +184,8 @@ def project(costs: dict, paper_runs: list, simulation_per_episode: float, render
 
 def paper_runs(dataset: Path) -> list:
     """Every run of the whole paper profile (its configs, on ``dataset``'s classes; only counted)."""
-    from benchmark.spec import expand, load_profile, load_spec, suite_specs
+    from benchmark.plan import expand
+    from benchmark.spec import load_profile, load_spec, suite_specs
     from clue_ai.data import Dataset
 
     data = Dataset.open(dataset)
@@ -201,7 +202,7 @@ def run_check(plan: CheckPlan, workdir: Path, device: str) -> dict[str, Any]:
     from benchmark.render.report import render_reproduction
     from benchmark.runner import run_specs
     from benchmark.settings import BenchOptions
-    from benchmark.tracking import Tracker, resolve_tracking_uri
+    from benchmark.tracking import RunStore, resolve_tracking_uri
     from clue_ai.sim import generate_dataset
 
     data_dir = workdir / "data"
@@ -238,7 +239,7 @@ def run_check(plan: CheckPlan, workdir: Path, device: str) -> dict[str, Any]:
     job = job_phases(options.resolved_tracking_uri, str(profile), render=False)
     job["phases"] |= {"simulation": simulation, "rendering": rendering}
     episodes = sum(plan.counts.values())
-    runs = reproduction_runs(Tracker(options.resolved_tracking_uri), str(profile))
+    runs = reproduction_runs(RunStore(options.resolved_tracking_uri), str(profile))
     projection = project(measured_costs(runs), paper_runs(data_dir / "gpu-check"), simulation / episodes, rendering)
     check_train = sum(r.data.metrics.get("train_episodes", 0.0) for r in runs) / max(1, len(runs))
     paper_train = PAPER_EPISODES * (1 - check_specs(plan)[0].test_size)

@@ -29,12 +29,12 @@ from typing import Any
 PHASES = ("simulation", "extraction", "training", "evaluation", "rendering")
 
 
-def reproduction_runs(tracker, profile: str) -> list:
+def reproduction_runs(run_store, profile: str) -> list:
     """The finished seed runs of the last reproduction of ``profile``: those at its most recent ``git_commit``."""
-    experiments = [e.experiment_id for e in tracker.client.search_experiments()]
+    experiments = [e.experiment_id for e in run_store.client.search_experiments()]
     if not experiments:
         return []
-    runs = tracker._children(experiments, f"attributes.status = 'FINISHED' and tags.profile = '{profile}'")
+    runs = run_store._children(experiments, f"attributes.status = 'FINISHED' and tags.profile = '{profile}'")
     if not runs:
         return []
     commit = max(runs, key=lambda r: r.info.start_time).data.tags.get("git_commit", "")
@@ -59,10 +59,10 @@ def job_phases(
     tracking_uri: str, profile: str = "quick", dataset: Path | None = None, render: bool = True
 ) -> dict[str, Any]:
     """Phase seconds of the last reproduction of ``profile`` recorded at ``tracking_uri`` (see the module doc)."""
-    from benchmark.tracking import Tracker
+    from benchmark.tracking import RunStore
 
-    tracker = Tracker(tracking_uri)
-    runs = reproduction_runs(tracker, profile)
+    run_store = RunStore(tracking_uri)
+    runs = reproduction_runs(run_store, profile)
     if not runs:
         return {"tracking_uri": tracking_uri, "profile": profile, "runs": 0, "note": "no finished runs recorded"}
     executed = [r for r in runs if "copied_from" not in r.data.tags]

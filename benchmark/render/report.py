@@ -34,8 +34,8 @@ from benchmark.render.figures import (
 )
 from benchmark.render.stats import Predictions, chance_f1, parse_predictions, table_stats
 from benchmark.render.tables import Table, TableRow, significance_note, to_csv, to_latex, to_markdown
-from benchmark.spec import Output, Spec
-from benchmark.tracking import Tracker
+from benchmark.spec import ExperimentSpec, Output
+from benchmark.tracking import RunStore
 from clue_ai.metrics import MeanStd, aggregate, mean_confusion
 
 logger = logging.getLogger(__name__)
@@ -52,7 +52,7 @@ def load_paper(path: Path = PAPER_FILE) -> dict[str, Any]:
 class SpecReport:
     """What was rendered for one spec, for the index."""
 
-    spec: Spec
+    spec: ExperimentSpec
     files: list[Path] = field(default_factory=list)
     markdown: list[str] = field(default_factory=list)
     fingerprints: set[str] = field(default_factory=set)
@@ -63,11 +63,13 @@ class SpecReport:
     ignored: int = 0  # finished runs of older configurations of the same variants
 
 
-def recorded_runs(tracker: Tracker, spec: Spec, profile: str) -> tuple[dict[str, list], dict[str, int], int]:
+def recorded_runs(
+    run_store: RunStore, spec: ExperimentSpec, profile: str
+) -> tuple[dict[str, list], dict[str, int], int]:
     """The spec's finished runs under ``profile``: by variant label (its newest configuration, one run per
     seed, in seed order), the seeds each variant planned, and how many older-configuration runs were ignored."""
     by_label: dict[str, dict[str, list]] = {v.label: {} for v in spec.variants}
-    for run in tracker.finished_runs(spec.name):
+    for run in run_store.finished_runs(spec.name):
         tags = run.data.tags
         if tags.get("profile") == profile and tags.get("variant") in by_label:
             by_label[tags["variant"]].setdefault(tags.get("variant_hash", "?"), []).append(run)
@@ -112,10 +114,10 @@ def _write(path: Path, content: bytes | str, report: SpecReport) -> None:
 class _Recorded:
     """A spec's recorded runs, grouped by variant, and how many seeds each variant should have."""
 
-    spec: Spec
+    spec: ExperimentSpec
     grouped: dict[str, list]
     planned: dict[str, int]
-    tracker: Tracker
+    run_store: RunStore
     paper: dict[str, Any]
     out: Path
     report: SpecReport
@@ -133,22 +135,13 @@ class _Recorded:
         by_seed = {}
         for run in self.grouped[label]:
             if run.info.run_id not in self._csv:
-                self._csv[run.info.run_id] = self.tracker.read_artifact(run.info.run_id, "predictions.csv")
+                self._csv[run.info.run_id] = self.run_store.read_artifact(run.info.run_id, "predictions.csv")
             by_seed[int(run.data.tags.get("seed", 0))] = self._csv[run.info.run_id]
         if not by_seed:
             return Predictions((), np.zeros(0, np.int64), np.zeros(0, np.int64), 1)
         header = next(iter(by_seed.values())).decode().splitlines()[0].split(",")
         classes = [c.removeprefix("p_") for c in header if c.startswith("p_")]
         return parse_predictions(by_seed, classes, noise_p)
-
-    def reference(self, labels: list[str]) -> str | None:
-        """The spec's reference row, or its full CLUE-AI model (the first clue-ai variant without overrides)."""
-        if self.spec.reference is not None:
-            return self.spec.reference
-        for variant in self.spec.variants:
-            if (variant.method or self.spec.method) == "clue-ai" and not variant.params and variant.label in labels:
-                return variant.label
-        return None
 
     def figure(self, output: Output, content: bytes, caption: str) -> str:
         path = self.out / "figures" / f"{output.name}.png"
@@ -157,7 +150,8 @@ class _Recorded:
 
 
 def _render_table(rec: _Recorded, output: Output, labels: list[str]) -> str:
-    statistics = table_stats({label: rec.predictions(label) for label in labels}, rec.reference(labels))
+    reference, reason = rec.spec.reference_among(labels)
+    statistics = table_stats({label: rec.predictions(label) for label in labels}, reference)
     rows = [
         TableRow(
             label,
@@ -169,7 +163,7 @@ def _render_table(rec: _Recorded, output: Output, labels: list[str]) -> str:
         )
         for label in labels
     ]
-    table = _write_table(rec, Table(output.name, rec.spec.title, output.metrics, rows))
+    table = _write_table(rec, Table(output.name, rec.spec.title, output.metrics, rows, reason))
     if TIMINGS & set(output.metrics):
         table += "\n" + timing_note([run for label in labels for run in rec.grouped[label]])
     return table
@@ -226,7 +220,7 @@ def _render_confusion(rec: _Recorded, output: Output, labels: list[str]) -> str:
     matrices, classes = {}, None
     for label in labels:
         confusions = [
-            json.loads(rec.tracker.read_artifact(r.info.run_id, "confusion.json")) for r in rec.grouped[label]
+            json.loads(rec.run_store.read_artifact(r.info.run_id, "confusion.json")) for r in rec.grouped[label]
         ]
         if confusions:
             classes = confusions[0]["classes"]
@@ -289,10 +283,10 @@ def _render_bars(rec: _Recorded, output: Output, labels: list[str]) -> str:
 
 def _render_gradcam(rec: _Recorded, output: Output, labels: list[str]) -> str:
     for run in rec.grouped[labels[0]]:
-        if "gradcam.npz" not in {a.path for a in rec.tracker.client.list_artifacts(run.info.run_id)}:
+        if "gradcam.npz" not in {a.path for a in rec.run_store.client.list_artifacts(run.info.run_id)}:
             continue  # the run's test split had no episode of the target class
-        arrays = np.load(io.BytesIO(rec.tracker.read_artifact(run.info.run_id, "gradcam.npz")))
-        meta = json.loads(rec.tracker.read_artifact(run.info.run_id, "gradcam.json"))
+        arrays = np.load(io.BytesIO(rec.run_store.read_artifact(run.info.run_id, "gradcam.npz")))
+        meta = json.loads(rec.run_store.read_artifact(run.info.run_id, "gradcam.json"))
         title = f"Grad-CAM for {meta['target']} ({meta['episode']}, frame {meta['frame_index']})"
         return rec.figure(output, gradcam_png(arrays["image"], arrays["heatmap"], title), title)
     return ""
@@ -307,15 +301,17 @@ RENDERERS = {
 }
 
 
-def render_spec(spec: Spec, tracker: Tracker, profile: str, paper: dict[str, Any], out: Path) -> SpecReport:
+def render_spec(
+    spec: ExperimentSpec, run_store: RunStore, profile: str, paper: dict[str, Any], out: Path
+) -> SpecReport:
     """Write every output of ``spec`` under ``out`` (tables/, figures/) from its recorded runs."""
     report = SpecReport(spec)
-    grouped, planned, report.ignored = recorded_runs(tracker, spec, profile)
-    rec = _Recorded(spec, grouped, planned, tracker, paper, out, report)
+    grouped, planned, report.ignored = recorded_runs(run_store, spec, profile)
+    rec = _Recorded(spec, grouped, planned, run_store, paper, out, report)
     report.seeds_expected = sum(planned.values())
     report.seeds_found = sum(len(runs) for runs in grouped.values())
     if not report.seeds_found:
-        others = sorted({r.data.tags.get("profile", "?") for r in tracker.finished_runs(spec.name)})
+        others = sorted({r.data.tags.get("profile", "?") for r in run_store.finished_runs(spec.name)})
         if others:  # a mistyped --profile would otherwise render an empty report without a word
             recorded = ", ".join(repr(o) for o in others)
             logger.warning("%s: no runs recorded under profile %r; its runs are under %s", spec.name, profile, recorded)
@@ -393,9 +389,11 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
     return path
 
 
-def render_reproduction(specs: Sequence[Spec], tracking_uri: str, profile: str, commit: str, out: Path) -> Path:
+def render_reproduction(
+    specs: Sequence[ExperimentSpec], tracking_uri: str, profile: str, commit: str, out: Path
+) -> Path:
     """Render every spec's outputs and the index from MLflow alone; returns the index path."""
-    tracker = Tracker(tracking_uri)
+    run_store = RunStore(tracking_uri)
     paper = load_paper()
-    reports = [render_spec(spec, tracker, profile, paper, out) for spec in specs]
+    reports = [render_spec(spec, run_store, profile, paper, out) for spec in specs]
     return render_index(reports, out, profile, commit, paper)

@@ -39,6 +39,7 @@ class Table:
     title: str
     metrics: list[str]
     rows: list[TableRow]
+    reference_reason: str | None = None  # why that row is the reference, when the spec does not say
 
     @property
     def complete(self) -> bool:
@@ -89,7 +90,8 @@ def significance_note(table: Table) -> str:
     resolved = [r for r in tested if r.stats.verdict in ("better", "worse")]
     unresolved = [r.label for r in tested if r.stats.verdict == "not resolved"]
     parts = [f"{r.label} is {r.stats.verdict} than {reference}" for r in resolved]
-    text = f"*Paired tests against **{reference}** (same splits and seeds; Holm-corrected, α = 0.05): "
+    how = "same splits and seeds; Holm-corrected, α = 0.05"
+    text = f"*Paired tests against **{reference}** ({'; '.join(filter(None, [table.reference_reason, how]))}): "
     text += "; ".join(parts) if parts else "no difference is resolved"
     if unresolved:
         text += f". The data do not tell {', '.join(unresolved)} apart from {reference}"

@@ -48,7 +48,7 @@ def _run(specs, options) -> bool:
     )
     for failure in result.failures:
         out.print(
-            f"FAILED {failure.run.spec} / {failure.run.variant} / seed {failure.run.seed} "
+            f"FAILED {failure.run.spec_name} / {failure.run.variant} / seed {failure.run.seed} "
             f"(config {failure.run.config_hash}, method {failure.run.method}, params {failure.run.params}): "
             f"{failure.error}",
             markup=False,
@@ -63,28 +63,34 @@ def bench_group() -> None:
 
 @bench_group.command("validate")
 @click.argument("specs", nargs=-1, required=True)
-def validate(specs: tuple[str, ...]) -> None:
-    """Check SPEC files (or names of the suite's specs) and list every error."""
-    from benchmark.spec import resolve_spec_path, spec_problems
+@click.option(
+    "--profile",
+    default=None,
+    help="Also check every variant's parameters as this profile (quick, paper, or a YAML file) merges them.",
+)
+def validate(specs: tuple[str, ...], profile: str | None) -> None:
+    """Check SPEC files (anywhere, or names of the suite's specs) and list every error."""
+    from benchmark.spec import load_profile, resolve_spec_path, spec_problems
 
+    scale = load_profile(profile) if profile is not None else None
     problems = []
     for name in specs:
-        _, found = spec_problems(resolve_spec_path(name))
-        problems += found
+        _, found = spec_problems(resolve_spec_path(name), scale)
+        problems += [problem for problem in found if problem not in problems]
     out = state().out
     for problem in problems:
         out.print(problem, markup=False)
     if problems:
         out.print(f"{len(problems)} problem(s)", markup=False)
         raise SystemExit(1)
-    out.print(f"ok: {len(specs)} spec(s) valid", markup=False)
+    out.print(f"ok: {len(specs)} spec(s) valid" + (f" under profile {profile}" if profile else ""), markup=False)
 
 
 @bench_group.command("run")
 @click.argument("specs", nargs=-1, required=True)
 @run_options
 def run(specs, **run_settings) -> None:
-    """Run SPECS (files or suite spec names): every variant × seed not yet recorded in MLflow."""
+    """Run SPECS (spec files anywhere, or suite spec names): every variant × seed not yet recorded in MLflow."""
     from benchmark.spec import load_spec
 
     options = _options(**run_settings)
@@ -97,7 +103,7 @@ def run(specs, **run_settings) -> None:
 @click.option("--out", type=click.Path(path_type=Path), default=Path("reports"), show_default=True)
 @run_options
 def render(specs, out, **run_settings) -> None:
-    """Render tables, figures and the report index for SPECS (default: all) from recorded runs.
+    """Render tables, figures and the report index for SPECS (spec files or suite names; default: the suite's).
 
     Reads MLflow only: the datasets need not be on this machine.
     """
@@ -116,7 +122,11 @@ def _render(specs, options, out: Path) -> Path:
 
 
 @click.command("reproduce")
-@click.option("--only", multiple=True, help="Run only these specs (repeatable); default: all.")
+@click.option(
+    "--only",
+    multiple=True,
+    help="Run only these specs: suite spec names or spec files anywhere (repeatable); default: all.",
+)
 @click.option(
     "--out",
     type=click.Path(path_type=Path),
@@ -130,11 +140,10 @@ def reproduce(only, out, **run_settings) -> None:
     from benchmark.spec import load_spec, suite_specs
 
     suite = suite_specs()
-    names = only or suite
-    unknown = sorted(set(names) - set(suite))
+    unknown = sorted(name for name in only if name not in suite and not Path(name).is_file())
     if unknown:
-        raise ConfigError(f"unknown spec(s) {unknown}; choose from {suite}")
-    specs = [load_spec(name) for name in names]
+        raise ConfigError(f"unknown spec(s) {unknown}: neither a spec file nor one of the suite's specs {suite}")
+    specs = [load_spec(name) for name in only or suite]
     options = _options(**run_settings)
     ok = _run(specs, options)
     index = _render(specs, options, out)

@@ -18,7 +18,7 @@ model trained on ImageNet features never silently gets random features).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -119,6 +119,7 @@ class ClueAI(Method):
 
     name: ClassVar[str] = "clue-ai"
     Params: ClassVar[type[BaseModel]] = ClueAIParams
+    natural_reference: ClassVar[bool] = True  # the full model is what the paper compares every row with
 
     def __init__(self, params: BaseModel | dict[str, Any] | None = None, **overrides: Any):
         super().__init__(params, **overrides)
@@ -289,6 +290,14 @@ class ClueAI(Method):
         # how the features were computed and the input projection's precision decide the results too
         extraction = {"precision": store.precision(spec), "trunk": store.trunk_mode(spec)}
         return {**store.resolve(spec).identity, **extraction, "projection": self._projection(store)}
+
+    @property
+    def epochs(self) -> int:
+        return self.params.epochs
+
+    def falls_back_to_random_weights(self, weights: Mapping[str, Any]) -> bool:
+        """Random weights count as a fallback unless ``pretrained: random`` asked for them."""
+        return super().falls_back_to_random_weights(weights) and self.params.pretrained != "random"
 
     @classmethod
     def search_space(cls, trial: Any) -> dict[str, Any]:

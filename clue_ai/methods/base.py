@@ -198,6 +198,22 @@ class Method(ABC):
         run's identity, so that new checkpoints are never mistaken for the ones a recorded run used."""
         return {}
 
+    # -- what a benchmark asks of a method (so that the benchmark layer knows no method's parameters) -----
+
+    natural_reference: ClassVar[bool] = False
+    """Whether a spec's variant of this method without overrides is, by default, the row the others are
+    compared with (the framework's own model is; a spec's ``reference:`` key decides over it)."""
+
+    @property
+    def epochs(self) -> int | None:
+        """The training passes this configured method makes (a run records its time per epoch); None: no epochs."""
+        return None
+
+    def falls_back_to_random_weights(self, weights: Mapping[str, Any]) -> bool:
+        """Whether ``weights`` (this method's :meth:`resolved_weights`) are random where pretrained ones were
+        wanted. A method whose parameters can ask for random weights on purpose overrides it to say so."""
+        return weights.get("weights") == "random"
+
     @classmethod
     def search_space(cls, trial: Any) -> dict[str, Any]:
         """Parameter overrides suggested by an Optuna ``trial``; the default tunes nothing."""

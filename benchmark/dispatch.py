@@ -1,0 +1,120 @@
+"""Handing out one spec's pending runs on a shared store: claim, ask again, copy or submit, release.
+
+Several drivers may work on one store at once. Each run is claimed (:class:`benchmark.claims.Claims`)
+just before it is submitted, and only then is "already recorded" asked again and the run's unfinished
+leftovers (a killed run) deleted; a run another live driver has claimed is left to it. A run whose
+config is finished in another spec's experiment is copied with its artifacts instead of being run.
+Runs are submitted as the executor frees up, so two drivers share a spec's runs rather than one
+taking them all.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from benchmark.execute import RunEnv, execute_run
+from benchmark.executors import RunExecutor
+from benchmark.plan import RunConfig
+from benchmark.settings import BenchOptions
+from benchmark.tracking import RunStore
+from clue_ai.features.backbones import random_fallback_warnings
+
+
+@dataclass
+class DispatchCounts:
+    """What became of the runs handed out (the runner's summary adds them up)."""
+
+    skipped: int = 0  # recorded by the time the claim was held
+    copied: int = 0  # recorded by another spec with the same config: copied, not re-run
+    executed: int = 0
+    claimed_elsewhere: int = 0  # being run by another live process on the same store: left to it
+    removed_unfinished: int = 0
+
+
+@dataclass
+class SpecDispatch:
+    """One spec's pending runs on one store: claimed, re-checked, copied or submitted, released."""
+
+    run_store: RunStore
+    experiment_id: str
+    spec_name: str
+    base_tags: dict[str, str]
+    threads: int
+    options: BenchOptions
+    counts: DispatchCounts
+    seeds_planned: dict[str, int] = field(default_factory=dict)  # by variant: what the renderer expects
+    parents: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.elsewhere = self.run_store.finished_by_hash()
+
+    def execute(self, pending: list[RunConfig], executor: RunExecutor) -> Iterator[tuple[RunConfig, str | None]]:
+        """Yield ``(run, error-or-None)`` for every pending run, at most ``executor.capacity`` in flight."""
+        claims = self.run_store.claims
+        queue = list(pending)
+        in_flight: dict[Future, tuple[RunConfig, str]] = {}
+        while queue or in_flight:
+            while queue and len(in_flight) < executor.capacity:
+                run = queue.pop(0)
+                claim = claims.acquire(self.experiment_id, run.config_hash)
+                if claim is None:  # another live process is on it
+                    self.counts.claimed_elsewhere += 1
+                    yield run, None
+                    continue
+                env = self._prepare(run)
+                if env is None:  # recorded meanwhile, or copied from another spec
+                    claims.release(claim)
+                    yield run, None
+                    continue
+                in_flight[executor.submit(execute_run, run, env)] = (run, claim)
+            if not in_flight:
+                continue
+            finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+            for future in finished:
+                run, claim = in_flight.pop(future)
+                claims.release(claim)
+                error = future.exception()
+                if error is None:
+                    self.counts.executed += 1
+                yield run, None if error is None else f"{type(error).__name__}: {error}"
+
+    def _prepare(self, run: RunConfig) -> RunEnv | None:
+        """Under the run's claim: None if it is recorded (asked again now) or was copied; else its RunEnv."""
+        if self.run_store.is_recorded(self.experiment_id, run.config_hash):
+            self.counts.skipped += 1
+            return None
+        self.counts.removed_unfinished += self.run_store.delete_unfinished(self.experiment_id, run.config_hash)
+        if run.variant_hash not in self.parents:
+            tags = {**self.base_tags, "variant": run.variant, "method": run.method, "spec": self.spec_name}
+            self.parents[run.variant_hash] = self.run_store.parent_run_id(
+                self.experiment_id, run.variant_hash, run.variant, tags
+            )
+        parent = self.parents[run.variant_hash]
+        if run.config_hash in self.elsewhere:
+            name = f"{run.variant} · seed {run.seed}"
+            tags = {"spec": self.spec_name, "variant": run.variant, "seeds_planned": self._seeds(run)}
+            self.run_store.copy_run(self.elsewhere[run.config_hash], self.experiment_id, parent, name, tags)
+            self.counts.copied += 1
+            return None
+        return RunEnv(
+            tracking_uri=self.options.resolved_tracking_uri,
+            experiment_id=self.experiment_id,
+            parent_id=parent,
+            cache_dir=str(Path(self.options.cache_dir).resolve()),
+            device=self.options.device,
+            weights_dir=str(self.options.weights_dir.resolve()) if self.options.weights_dir else None,
+            threads=self.threads,
+            quiet=logging.getLogger().level >= logging.ERROR,
+            warned_backbones=random_fallback_warnings(),
+            tags={**self.base_tags, "spec": self.spec_name, "seeds_planned": self._seeds(run)},
+        )
+
+    def _seeds(self, run: RunConfig) -> str:
+        return str(self.seeds_planned.get(run.variant, 0))
+
+
+__all__ = ["DispatchCounts", "SpecDispatch"]

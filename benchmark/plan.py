@@ -1,0 +1,149 @@
+"""Run planning and identity: a spec under a profile becomes runs, each hashed by what decides its result.
+
+Expansion gives one :class:`RunConfig` per (variant, seed). Its :attr:`~RunConfig.config_hash` covers
+the method, its complete validated parameters, the resolved pretrained weights, the dataset's
+fingerprint, the seed, the split, the preprocessing, the noise levels and a cross-dataset spec's
+test data — never a name or a path — so a recorded run is recognised, and skipped or copied, whatever
+spec, profile or folder asks for it again. :func:`plan` resolves a spec's datasets and weights first.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from benchmark.datasets import SimulationProgress, resolve_dataset
+from benchmark.settings import BenchOptions
+from benchmark.spec import ExperimentSpec, Profile, load_profile, variant_params
+from clue_ai.data import Dataset
+from clue_ai.errors import ConfigError
+from clue_ai.features.store import FeatureStore
+from clue_ai.methods import Method, get_method
+from clue_ai.preprocess import PreprocessConfig
+
+NOT_IDENTITY = frozenset({"spec_name", "variant", "profile", "dataset_path", "test_dataset_path"})
+"""The fields of a run that name or locate it without deciding its result: left out of its hashes."""
+
+
+class RunConfig(BaseModel):
+    """One independent run: a variant on one seed. Everything that determines its result is here."""
+
+    model_config = ConfigDict(frozen=True)
+
+    spec_name: str
+    variant: str
+    method: str
+    params: dict[str, Any]
+    weights: dict[str, Any] = Field(default_factory=dict)  # the resolved backbone weights (file hash or random seed)
+    seed: int
+    dataset_path: str
+    dataset_fingerprint: str
+    test_size: float
+    preprocess: dict[str, Any]
+    test_noise: list[float]
+    test_dataset_path: str | None = None
+    test_dataset_fingerprint: str | None = None
+    class_map: dict[str, str] | None = None
+    explain_class: str | None = None
+    profile: str
+
+    @property
+    def config_hash(self) -> str:
+        """Identifies the run: its result-determining fields (not :data:`NOT_IDENTITY`)."""
+        return _digest(self.model_dump(exclude=NOT_IDENTITY))
+
+    @property
+    def variant_hash(self) -> str:
+        """Identifies the variant across its seeds (the parent run)."""
+        return _digest(self.model_dump(exclude=NOT_IDENTITY | {"seed"}))
+
+
+def _digest(fields: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def expand(
+    spec: ExperimentSpec,
+    profile_name: str,
+    profile: Profile,
+    dataset_path: Path,
+    fingerprint: str,
+    classes: list[str],
+    test_dataset: tuple[Path, str] | None = None,
+    weights_of: Callable[[Method], dict[str, Any]] = lambda method: {},
+) -> list[RunConfig]:
+    """The spec's runs under ``profile``: variants × seeds, parameters validated and completed with defaults.
+
+    ``test_dataset`` is the (path, fingerprint) of a cross-dataset spec's test data; ``weights_of``
+    resolves a configured method's pretrained weights (:meth:`Method.resolved_weights`), which are
+    part of every run's identity: new checkpoints make the affected runs execute again.
+    """
+    seeds = min(spec.seeds, profile.seeds) if profile.seeds else spec.seeds
+    noise = profile.test_noise if profile.test_noise is not None and len(spec.test_noise) > 1 else spec.test_noise
+    preprocess = PreprocessConfig(**spec.preprocess).model_dump(mode="json")
+    explain = next((o.target_class for o in spec.outputs if o.kind == "gradcam"), None)
+    if explain is not None and explain not in classes:
+        raise ConfigError(f"spec {spec.name}: gradcam class {explain!r} is not one of the dataset's classes {classes}")
+    runs = []
+    for variant in spec.variants:
+        method_name = spec.method_of(variant)
+        validated = variant_params(spec, variant, profile)
+        params = validated.model_dump(mode="json")
+        weights = weights_of(get_method(method_name)(validated))
+        for seed in range(seeds):
+            runs.append(
+                RunConfig(
+                    spec_name=spec.name,
+                    variant=variant.label,
+                    method=method_name,
+                    params=params,
+                    weights=weights,
+                    seed=seed,
+                    dataset_path=str(dataset_path),
+                    dataset_fingerprint=fingerprint,
+                    test_size=profile.test_size or spec.test_size,
+                    preprocess=preprocess,
+                    test_noise=list(noise),
+                    test_dataset_path=str(test_dataset[0]) if test_dataset else None,
+                    test_dataset_fingerprint=test_dataset[1] if test_dataset else None,
+                    class_map=spec.class_map,
+                    explain_class=explain,
+                    profile=profile_name,
+                )
+            )
+    return runs
+
+
+def plan(
+    spec: ExperimentSpec,
+    options: BenchOptions,
+    progress: SimulationProgress | None = None,
+    profile: Profile | None = None,
+) -> list[RunConfig]:
+    """The spec's runs, each identified by its config, the datasets' fingerprints and the resolved weights."""
+    profile = profile or load_profile(options.profile)
+    path = resolve_dataset(spec, profile, options, progress)
+    dataset = Dataset.open(path)
+    test = None
+    if spec.test_dataset is not None:
+        test_path = resolve_dataset(spec, profile, options, progress, spec.test_dataset)
+        test = (test_path.resolve(), Dataset.open(test_path).fingerprint)
+    store = FeatureStore(options.cache_dir, device=options.device, weights_dir=options.weights_dir)
+    return expand(
+        spec,
+        options.profile,
+        profile,
+        path.resolve(),
+        dataset.fingerprint,
+        dataset.classes,
+        test,
+        weights_of=lambda method: method.resolved_weights(store),
+    )
+
+
+__all__ = ["NOT_IDENTITY", "RunConfig", "expand", "plan"]
