@@ -121,8 +121,8 @@ class ExperimentSpec(_Strict):
         """The row the rows ``labels`` are compared with, and why, in words, when the spec does not say.
 
         The spec's ``reference:`` key when it has one (no reason: the spec says it); else the first
-        variant among ``labels`` whose method is a natural reference (:attr:`clue_ai.methods.Method.natural_reference`,
-        the framework's own model) run without overrides; else the first of ``labels``.
+        variant among ``labels`` whose method is a natural reference (the framework's own model:
+        :attr:`clue_ai.methods.Method.natural_reference`) run without overrides; else the first of ``labels``.
         """
         if self.reference is not None:
             return self.reference, None
@@ -141,6 +141,8 @@ class DatasetSource(_Strict):
 
 
 class Profile(_Strict):
+    """How a spec is scaled: seeds, test fraction, per-method parameters, datasets, noise levels."""
+
     seeds: int | None = Field(None, ge=1)  # caps the spec's seed count
     test_size: float | None = Field(None, gt=0, lt=1)  # replaces the specs' test fraction
     params: dict[str, dict[str, Any]] = Field(default_factory=dict)  # per method name
@@ -161,6 +163,7 @@ class Profile(_Strict):
         return self._origin
 
     def located(self, origin: str) -> Profile:
+        """This profile, knowing where it was read from (set by the loaders)."""
         self._origin = origin
         return self
 

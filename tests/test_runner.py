@@ -451,7 +451,7 @@ def test_every_spec_is_planned_before_any_run_so_the_progress_total_is_the_whole
     result = run_specs(
         [load_spec(tiny_setup["spec"]), load_spec(second_path)],
         options,
-        on_run_done=lambda run, error: events.append(("done", run.spec)),
+        on_run_done=lambda run, error: events.append(("done", run.spec_name)),
         on_planned=lambda total: events.append(("planned", total)),
     )
     assert result.planned == 6 and not result.failures

@@ -6,8 +6,9 @@ What is computed, with scipy.stats (nothing hand-rolled but the weighted F1 itse
 * **95 % CI** of the pooled weighted F1: a percentile bootstrap over the pooled predictions
   (``scipy.stats.bootstrap``, paired truth/prediction resampling, 2 000 resamples, seeded).
 * **Paired comparison with the reference row** (the spec's ``reference:``, by default its full
-  CLUE-AI model or its first variant: :meth:`benchmark.spec.ExperimentSpec.reference_among`): the rows predicted the *same* episodes of the *same* seeds' splits, so each
-  (seed, episode) is a pair. An approximate-randomisation test (``scipy.stats.permutation_test``
+  CLUE-AI model or its first variant: :meth:`benchmark.spec.ExperimentSpec.reference_among`): the
+  rows predicted the *same* episodes of the *same* seeds' splits, so each (seed, episode) is a pair.
+  An approximate-randomisation test (``scipy.stats.permutation_test``
   with ``permutation_type="samples"``: each pair's two predictions are swapped at random, 5 000
   times) of the difference in pooled weighted F1, two-sided. Within a table the p-values are
   Holm-corrected (step-down; controls the family-wise error at 5 %). A difference is *resolved*
