@@ -28,7 +28,7 @@ from clue_ai.features.backbones import random_fallback_warnings
 class DispatchCounts:
     """What became of the runs handed out (the runner's summary adds them up)."""
 
-    skipped: int = 0  # recorded by the time the claim was held
+    skipped: int = 0  # already recorded in the spec's experiment (found at planning, or again under the claim)
     copied: int = 0  # recorded by another spec with the same config: copied, not re-run
     executed: int = 0
     claimed_elsewhere: int = 0  # being run by another live process on the same store: left to it
