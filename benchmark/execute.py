@@ -31,7 +31,7 @@ from benchmark.threads import apply_threads
 from benchmark.tracking import Tracker, flatten
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
-from clue_ai.features import FeatureStore
+from clue_ai.features import open_store
 from clue_ai.features.backbones import count_as_warned
 from clue_ai.methods import Method, make_method
 from clue_ai.pipeline import ClassMap, Evaluation, Pipeline, RunResult
@@ -117,7 +117,7 @@ def fit_and_score(run: RunConfig, env: RunEnv) -> tuple[dict[str, float], dict[s
     test_dataset = None
     if run.test_dataset_path is not None:
         test_dataset = open_checked(run.test_dataset_path, run.test_dataset_fingerprint or "")
-    store = FeatureStore(env.cache_dir, device=env.device, weights_dir=env.weights_dir)
+    store = open_store(env)
     pipeline = Pipeline(dataset, store, env.device, PreprocessConfig(**run.preprocess), logger=log)
     method = make_method(run.method, run.params)
     class_map = ClassMap(run.class_map) if run.class_map else None

@@ -32,7 +32,7 @@ from clue_ai import __version__
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
 from clue_ai.features.backbones import random_fallback_warnings
-from clue_ai.features.store import FeatureStore
+from clue_ai.features.store import open_store
 
 log = logging.getLogger("clue_ai.bench")
 
@@ -118,7 +118,7 @@ def plan(
     if spec.test_dataset is not None:
         test_path = resolve_dataset(spec, profile, options, progress, spec.test_dataset)
         test = (test_path.resolve(), Dataset.open(test_path).fingerprint)
-    store = FeatureStore(options.cache_dir, device=options.device, weights_dir=options.weights_dir)
+    store = open_store(options)
     return expand(
         spec,
         options.profile,
@@ -136,7 +136,7 @@ def check_pretrained(specs: Sequence[Spec], options: BenchOptions) -> None:
     profile = load_profile(options.profile)
     if not profile.require_pretrained or options.allow_random_weights:
         return
-    store = FeatureStore(options.cache_dir, device=options.device, weights_dir=options.weights_dir)
+    store = open_store(options)
     missing = random_weight_methods(list(specs), profile, lambda method: method.resolved_weights(store))
     if missing:
         shown = "; ".join(missing[:4]) + (f"; and {len(missing) - 4} more" if len(missing) > 4 else "")

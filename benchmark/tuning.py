@@ -42,11 +42,11 @@ from benchmark.settings import TuneSettings
 from benchmark.tracking import Tracker, database_lock, resolve_tracking_uri
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
-from clue_ai.features import FeatureStore
+from clue_ai.features import open_store
 from clue_ai.methods import get_method, validate_params
 from clue_ai.pipeline import Pipeline
 from clue_ai.preprocess import PreprocessConfig
-from clue_ai.splits import stratified_split
+from clue_ai.splits import dataset_split
 
 log = logging.getLogger("clue_ai.tune")
 DEFAULT_JOURNAL = "optuna-journal.log"
@@ -95,8 +95,7 @@ class MlflowTrialLogger:
 
 def training_split(settings: TuneSettings, dataset: Dataset) -> tuple[list[str], list[str]]:
     """The seed's training episodes (ids, labels), checked to be enough for the cross-validation."""
-    split = stratified_split(dataset.ids, dataset.labels, dataset.fingerprint, settings.seed, settings.test_size)
-    train_ids = list(split.train)
+    train_ids = list(dataset_split(dataset, settings.seed, settings.test_size).train)
     labels = [dataset.meta(i).label for i in train_ids]
     smallest = min(labels.count(c) for c in set(labels))
     if settings.folds < 2 or smallest < settings.folds:
@@ -117,7 +116,7 @@ def cross_validated_f1(
     """
     method_cls = get_method(settings.method)
     train_ids, labels = training_split(settings, dataset)
-    store = FeatureStore(settings.cache_dir, device=settings.device, weights_dir=settings.weights_dir)
+    store = open_store(settings)
     pipeline = Pipeline(dataset, store, settings.device, PreprocessConfig(**(settings.preprocess or {})), logger=log)
     folds = StratifiedKFold(n_splits=settings.folds, shuffle=True, random_state=settings.seed)
     scores = []

@@ -175,20 +175,20 @@ def locations(features_dir: Path | None, data_dir: Path, tracking_uri: str | Non
 
 def registered_methods() -> list[dict[str, Any]]:
     """Every entry point of the ``clue_ai.methods`` group: its target, the distribution that declares it, and
-    whether it loads (a broken plugin shows its error here rather than in the middle of a benchmark)."""
-    from clue_ai.methods.registry import GROUP, get_method
+    whether it loads (a broken plugin, or a name two packages register, shows its error here rather than in
+    the middle of a benchmark)."""
+    from clue_ai.methods.registry import registrations
 
     rows = []
-    for ep in sorted({(e.name, e.value): e for e in metadata.entry_points(group=GROUP)}.values(), key=lambda e: e.name):
-        dist = ep.dist
+    for entry in registrations():
         row: dict[str, Any] = {
-            "name": ep.name,
-            "entry_point": ep.value,
-            "distribution": dist.metadata["Name"] if dist else None,
-            "version": dist.version if dist else None,
+            "name": entry.name,
+            "entry_point": entry.value,
+            "distribution": entry.distribution,
+            "version": entry.version,
         }
         try:
-            cls = get_method(ep.name)
+            cls = entry.load()
         except ConfigError as error:
             rows.append({**row, "loads": False, "error": str(error)})
             continue
@@ -261,7 +261,7 @@ def problems(report: dict[str, Any], require_imagenet: bool = False, require_gpu
         ]
     if require_gpu and report["device"]["device"] != "cuda":
         found.append("no CUDA GPU visible to torch")
-    found += [f"method {row['name']}: {row['error']}" for row in report["methods"] if not row["loads"]]
+    found += [f"method {row['name']} ({row['entry_point']}): {row['error']}" for row in report["methods"] if not row["loads"]]
     for name, check in report["services"].items():
         if check is not None and not check["reachable"]:
             found.append(f"{name.replace('_', ' ')} {check.get('url') or check['address']}: {check['detail']}")

@@ -49,3 +49,12 @@ class NotFittedError(ClueAIError):
 
 class MethodContractError(ClueAIError):
     """A method broke the estimator contract (e.g. probabilities of the wrong shape or not summing to 1)."""
+
+
+class MethodError(ClueAIError):
+    """An exception raised inside a method's own code, located: the method and the file, line and function of
+    its code where it was raised (:func:`clue_ai.methods.errors.method_errors` makes it)."""
+
+    def __init__(self, method: str, error: BaseException, file: str, line: int | None, function: str):
+        self.method, self.error, self.file, self.line, self.function = method, error, file, line, function
+        super().__init__(f"method {method!r} failed at {file}:{line} (in {function}): {type(error).__name__}: {error}")

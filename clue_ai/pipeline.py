@@ -3,7 +3,7 @@
 Every command that trains or scores goes through here — the benchmark runner, tuning (on its
 cross-validation folds), ``clue-ai train`` and ``clue-ai evaluate`` — so they cannot drift apart:
 
-* **Split.** :func:`clue_ai.splits.stratified_split` of the dataset for the run's seed (the same
+* **Split.** :func:`clue_ai.splits.dataset_split` of the dataset for the run's seed (the same
   split for every method). A *cross-dataset* run trains on every episode of one dataset and
   tests on every episode of another.
 * **Fit** on the training episodes as loaded: clean, never transformed.
@@ -38,7 +38,7 @@ from clue_ai.errors import ConfigError
 from clue_ai.methods.base import Method, MethodContext, no_progress
 from clue_ai.metrics import Scores, score
 from clue_ai.preprocess import PixelDropout, PreprocessConfig, with_pixel_dropout
-from clue_ai.splits import stratified_split
+from clue_ai.splits import dataset_split
 
 log = logging.getLogger("clue_ai.pipeline")
 NOISE_STREAM = 0x6E6F6973  # "nois": keeps the noise seed apart from every other use of the run seed
@@ -85,6 +85,15 @@ class ClassMap:
         return out
 
 
+def check_classes(model_classes: Sequence[str], classes: Sequence[str], class_map: ClassMap | None) -> None:
+    """A model scores on other classes than its own only through a class map."""
+    if class_map is None and set(classes) != set(model_classes):
+        raise ConfigError(
+            f"the model's classes {list(model_classes)} differ from the test data's {list(classes)}: "
+            "give a class map (MODEL_CLASS=TARGET,...,*=TARGET)"
+        )
+
+
 @dataclass
 class Evaluation:
     """The test set under one transform: per-episode probabilities and their scores."""
@@ -104,7 +113,9 @@ class Evaluation:
 
 
 @dataclass
-class Fit:
+class FitTiming:
+    """How long a fit took, and how much of it the feature store spent extracting (see the module docstring)."""
+
     fit_seconds: float
     extract_seconds: float
 
@@ -120,7 +131,7 @@ class RunResult:
     method: Method
     train_ids: list[str]
     test_ids: list[str]
-    fit: Fit
+    fit: FitTiming
     evaluations: list[Evaluation] = field(default_factory=list)
 
     def at(self, noise_p: float) -> Evaluation:
@@ -151,7 +162,7 @@ class Pipeline:
 
     def split(self, seed: int, test_size: float = 0.2) -> tuple[list[str], list[str]]:
         """The seed's stratified (train ids, test ids)."""
-        split = stratified_split(self.dataset.ids, self.dataset.labels, self.dataset.fingerprint, seed, test_size)
+        split = dataset_split(self.dataset, seed, test_size)
         return list(split.train), list(split.test)
 
     def load(self, ids: Sequence[str], dataset: Dataset | None = None) -> list[Episode]:
@@ -183,12 +194,12 @@ class Pipeline:
         seed: int,
         validation: Sequence[Episode] | None = None,
         report: Callable[[int, float], None] | None = None,
-    ) -> Fit:
+    ) -> FitTiming:
         """Fit ``method`` on the clean ``train`` episodes."""
         before = self._extracted()
         start = time.perf_counter()
         method.fit(train, self.context(seed, report, validation))
-        return Fit(time.perf_counter() - start, self._extracted() - before)
+        return FitTiming(time.perf_counter() - start, self._extracted() - before)
 
     def evaluate(
         self,
@@ -201,10 +212,7 @@ class Pipeline:
     ) -> list[Evaluation]:
         """Predict ``test`` under each pixel-dropout level and score it (over ``classes``: default the model's)."""
         classes = list(classes) if classes is not None else list(method.classes_ or [])
-        if class_map is None and set(classes) != set(method.classes_ or []):
-            raise ConfigError(
-                f"the model's classes {method.classes_} differ from the test data's {classes}: give a class map"
-            )
+        check_classes(method.classes_ or [], classes, class_map)
         truth = [episode.label for episode in test]
         unknown = sorted(set(truth) - set(classes))
         if unknown:

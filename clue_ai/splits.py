@@ -12,6 +12,7 @@ import hashlib
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from sklearn.model_selection import train_test_split
 
@@ -58,3 +59,9 @@ def stratified_split(
         random_state=split_random_state(fingerprint, seed),
     )
     return Split(seed=int(seed), train=tuple(sorted(train)), test=tuple(sorted(test)))
+
+
+def dataset_split(dataset: Any, seed: int, test_size: float = 0.2) -> Split:
+    """The seed's stratified split of a dataset (anything with ``ids``, ``labels`` and ``fingerprint``), as every
+    run, tuning study and ``clue-ai train`` takes it."""
+    return stratified_split(dataset.ids, dataset.labels, dataset.fingerprint, seed, test_size)

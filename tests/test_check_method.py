@@ -1,18 +1,21 @@
-"""``clue_ai.testing.check_method``: every registered method passes it; broken methods fail it, clearly."""
+"""``clue_ai.testing.check_method``: the built-in methods pass it; broken methods fail it, naming the check."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from pydantic import BaseModel, ConfigDict
+from sklearn.linear_model import LogisticRegression
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import StandardScaler
 
 from clue_ai.methods import Method, available_methods
 from clue_ai.preprocess import NoisyFrames, visual_frames
 from clue_ai.testing import MethodCheckFailed, check_method
 
 QUICK = {
-    "clue-ai": {"backbone": "alexnet", "pretrained": "random", "epochs": 3, "hidden": 16, "fusion_hidden": 16,
-                "lr": 1e-3, "batch_size": 8},
+    "clue-ai": {"backbone": "alexnet", "pretrained": "random", "epochs": 6, "hidden": 16, "fusion_hidden": 16,
+                "lr": 2e-2, "batch_size": 8},
     "ipca-hmm": {"audio_weight": 0.5, "n_components": 8, "covariance_type": "spherical",
                  "audio_params": {"epochs": 2, "batch_size": 8}},
     "violet-lstm": {"epochs": 5, "parse_size": 32},
@@ -45,7 +48,8 @@ class _Pixels(Method):
 
     def _fit(self, train, ctx) -> None:
         colours, labels = self._colour(train, ctx), np.array([e.label for e in train])
-        self.means_ = np.stack([colours[labels == c].mean(axis=0) for c in ctx.classes])
+        far = np.full(colours.shape[1], np.inf)  # a class without training episodes: never the nearest
+        self.means_ = np.stack([colours[labels == c].mean(axis=0) if (labels == c).any() else far for c in ctx.classes])
 
     def _predict_proba(self, episodes, ctx) -> np.ndarray:
         distance = np.linalg.norm(self._colour(episodes, ctx)[:, None] - self.means_[None], axis=2)
@@ -70,14 +74,72 @@ class _Random(_Pixels):
         return proba / proba.sum(axis=1, keepdims=True)
 
 
+class _Sklearn(_Pixels):
+    """The natural scikit-learn wrapper, its columns mapped onto ``ctx.classes`` by ``align_proba``."""
+
+    def _colour(self, episodes, ctx) -> np.ndarray:  # mean colours of a 4 x 4 grid over the last sampled frame
+        cell = ctx.preprocess.image_size // 4
+        grids = [visual_frames(e, ctx.preprocess)[1][-1].reshape(4, cell, 4, cell, 3) for e in episodes]
+        return np.stack([grid.mean(axis=(1, 3)).ravel() for grid in grids])
+
+    def _fit(self, train, ctx) -> None:
+        self.model_ = make_pipeline(StandardScaler(), LogisticRegression()).fit(self._colour(train, ctx), [e.label for e in train])
+
+    def _predict_proba(self, episodes, ctx) -> np.ndarray:
+        return self.align_proba(self.model_.predict_proba(self._colour(episodes, ctx)), self.model_.classes_)
+
+
+class _SortedColumns(_Sklearn):
+    """scikit-learn's columns as they come: its classes_ are sorted, ctx.classes are not."""
+
+    def _predict_proba(self, episodes, ctx) -> np.ndarray:
+        return self.model_.predict_proba(self._colour(episodes, ctx))
+
+
+class _Reversed(_Sklearn):
+    def _predict_proba(self, episodes, ctx) -> np.ndarray:
+        return super()._predict_proba(episodes, ctx)[:, ::-1]
+
+
+class _IgnoresInput(_Pixels):
+    """Reads no stream and declares none: the class frequencies of the training set for every episode."""
+
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        return ()
+
+    def _fit(self, train, ctx) -> None:
+        self.prior_ = np.array([sum(e.label == c for e in train) for c in ctx.classes]) / len(train)
+
+    def _predict_proba(self, episodes, ctx) -> np.ndarray:
+        return np.tile(self.prior_, (len(episodes), 1))
+
+
+class _Shifted(_Sklearn):
+    """Columns for the classes it was trained on, zeros appended: right until a class is missing from training."""
+
+    def _predict_proba(self, episodes, ctx) -> np.ndarray:
+        seen = self.model_.predict_proba(self._colour(episodes, ctx))[:, np.argsort(self._order(ctx))]
+        return np.hstack([seen, np.zeros((len(episodes), len(ctx.classes) - seen.shape[1]))])
+
+    def _order(self, ctx) -> list[int]:
+        return [ctx.classes.index(c) for c in self.model_.classes_]
+
+
+class _Typo(_Pixels):
+    def _fit(self, train, ctx) -> None:
+        self.scale_ = self.params.temprature  # the typo of the issue: raises AttributeError
+
+
 def _clean(episode):
     import dataclasses
 
     return dataclasses.replace(episode, frames=episode.frames.base)
 
 
-def test_a_sound_frame_method_passes(tmp_path):
-    check_method(_Pixels, workdir=tmp_path)
+@pytest.mark.parametrize("sound", [_Pixels, _Sklearn])
+def test_a_sound_frame_method_passes(sound, tmp_path):
+    check_method(sound, workdir=tmp_path)
 
 
 @pytest.mark.parametrize(
@@ -86,6 +148,12 @@ def test_a_sound_frame_method_passes(tmp_path):
         (_Unnormalised, r"predict_proba rows must sum to 1"),
         (_IgnoresNoise, r"noise transform: predictions are identical"),
         (_Random, r"deterministic: two fits with seed 0 differ"),
+        (_SortedColumns, r"column order: accuracy .* must follow ctx.classes \['SAFE', 'LOC'"),
+        (_Reversed, r"column order: .*align_proba"),
+        (_IgnoresInput, r"beats chance: accuracy 0.14 .* does not learn from its input \(it declares no streams\)"),
+        (_Shifted, r"missing class: SAFE had no training episodes; .*LOC in column 0"),
+        (_Typo, r"'test-pixels'\): fit: method 'test-pixels' failed at .*test_check_method.py:\d+ \(in _fit\): "
+                r"AttributeError: .*temprature"),
     ],
 )
 def test_broken_methods_fail_with_a_clear_message(broken, message, tmp_path):

@@ -20,10 +20,11 @@ from clue_ai.cli.tune import tune_command
 @click.group(cls=ClueAIGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="clue-ai")
 @click.option("-q", "--quiet", is_flag=True, help="Hide progress bars and informational messages.")
+@click.option("--debug", is_flag=True, help="Print the full traceback behind an error's one-line message.")
 @click.pass_context
-def main(ctx: click.Context, quiet: bool) -> None:
+def main(ctx: click.Context, quiet: bool, debug: bool) -> None:
     """clue-ai: multimodal anomaly identification benchmark for robot manipulation."""
-    ctx.obj = CliState(quiet=quiet)
+    ctx.obj = CliState(quiet=quiet, debug=debug)
     configure_logging(quiet)
 
 

@@ -1,7 +1,9 @@
-"""Shared CLI plumbing: the ``--quiet`` flag, rich consoles and progress bars, error reporting."""
+"""Shared CLI plumbing: the ``--quiet`` and ``--debug`` flags, rich consoles and progress bars, error reporting."""
 
 from __future__ import annotations
 
+import sys
+import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -18,12 +20,13 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from clue_ai.errors import ClueAIError
+from clue_ai.errors import ClueAIError, MethodError
 
 
 @dataclass
 class CliState:
     quiet: bool = False
+    debug: bool = False  # print the traceback behind an error's one line
 
     @property
     def out(self) -> Console:
@@ -145,11 +148,20 @@ class Ticker:
 
 
 class ClueAIGroup(click.Group):
-    """A click group that turns the suite's errors into a one-paragraph message and exit code 1."""
+    """A click group that turns the suite's errors into a one-paragraph message and exit code 1.
+
+    An error from inside a method's code (:class:`~clue_ai.methods.errors.MethodError`) is one line naming the
+    method and the file and line of its code; ``--debug`` prints the traceback above any error's line.
+    """
 
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
         except ClueAIError as error:
-            click.echo(f"error: {error}", err=True)
+            debug = isinstance(ctx.obj, CliState) and ctx.obj.debug
+            if debug:
+                traceback.print_exception(error)
+                sys.stderr.flush()
+            hint = " (--debug prints the traceback)" if isinstance(error, MethodError) and not debug else ""
+            click.echo(f"error: {error}{hint}", err=True)
             ctx.exit(1)

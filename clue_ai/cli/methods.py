@@ -1,8 +1,9 @@
 """``clue-ai methods``: the registered identification methods and their parameters.
 
 Everything shown comes from the entry-point group ``clue_ai.methods`` and each method's
-``Params`` model, so a plugin installed from outside appears here exactly like a built-in one. A
-method that fails to load is listed with its error instead of hiding the others.
+``Params`` model, so a plugin installed from outside appears here exactly like a built-in one. An
+entry point that fails to load, or whose name another package registers too, is listed with its
+error instead of hiding the others.
 """
 
 from __future__ import annotations
@@ -18,16 +19,19 @@ from rich.text import Text
 
 from clue_ai.cli.common import state
 from clue_ai.errors import ConfigError
-from clue_ai.methods import available_methods, describe_params, get_method
-from clue_ai.methods.registry import GROUP
+from clue_ai.methods import Method, describe_params, get_method
+from clue_ai.methods.registry import GROUP, registrations
 
 
 def method_info(name: str) -> dict[str, Any]:
     """Name, summary, documentation and parameters of one registered method (JSON-ready)."""
-    cls = get_method(name)
+    return _info(get_method(name))
+
+
+def _info(cls: type[Method]) -> dict[str, Any]:
     doc = inspect.getdoc(cls) or ""
     return {
-        "name": name,
+        "name": cls.name,
         "class": f"{cls.__module__}:{cls.__qualname__}",
         "summary": doc.split("\n\n", 1)[0].replace("\n", " "),
         "doc": doc,
@@ -47,13 +51,13 @@ def _params_table(info: dict[str, Any], title: str | None = None) -> Table:
 
 
 def _all_methods() -> list[dict[str, Any]]:
-    """Every registered method's info; a broken one carries its load error instead of parameters."""
+    """Every registered entry point's info; a broken one carries its error (and target) instead of parameters."""
     infos = []
-    for name in available_methods():
+    for entry in registrations():
         try:
-            infos.append(method_info(name))
+            infos.append(_info(entry.load()))
         except ConfigError as error:
-            infos.append({"name": name, "error": str(error)})
+            infos.append({"name": entry.name, "entry_point": entry.value, "error": str(error)})
     return infos
 
 

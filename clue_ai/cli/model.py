@@ -18,6 +18,7 @@ from rich.table import Table
 
 from clue_ai.cli.common import progress_bar, state
 from clue_ai.errors import ConfigError
+from clue_ai.methods.errors import method_errors
 from clue_ai.settings import Resources, cli_options
 
 
@@ -68,11 +69,10 @@ def preprocess_config(values: dict[str, Any]):
 
 def make_pipeline(dataset, cache_dir: Path | None, weights_dir: Path | None, preprocess=None):
     """The run pipeline on ``dataset`` with the feature store the CLI is pointed at, and a progress bar."""
-    from clue_ai.features import FeatureStore
+    from clue_ai.features import open_store
     from clue_ai.pipeline import Pipeline
-    from clue_ai.settings import default_cache_dir
 
-    store = FeatureStore(cache_dir or default_cache_dir(), weights_dir=weights_dir)
+    store = open_store(cache_dir=cache_dir, weights_dir=weights_dir)
     return Pipeline(dataset, store, store.device, preprocess, progress=progress_bar)
 
 
@@ -167,11 +167,13 @@ def train_command(
     }
     if use_all:
         ids = list(dataset.ids)
-        pipeline.fit(method, pipeline.load(ids), seed)
+        with method_errors(method):
+            pipeline.fit(method, pipeline.load(ids), seed)
         training.update(split="all", train_ids=ids, test_ids=[])
         result_json: dict[str, Any] = {"test_scores": None}
     else:
-        result = pipeline.run(method, seed, test_size)
+        with method_errors(method):
+            result = pipeline.run(method, seed, test_size)
         clean = result.evaluations[0]
         training.update(split="stratified", train_ids=result.train_ids, test_ids=result.test_ids)
         training["test_scores"] = clean.scores.summary()
@@ -226,7 +228,7 @@ def evaluate_command(
     DATASET is the training dataset), or --all episodes."""
     from clue_ai.data import Dataset
     from clue_ai.methods import Method
-    from clue_ai.pipeline import ClassMap
+    from clue_ai.pipeline import ClassMap, check_classes
 
     method, description = Method.load(model_dir)
     training = description.get("training", {})
@@ -234,11 +236,7 @@ def evaluate_command(
     dataset = Dataset.open(dataset_path)
     pipeline = make_pipeline(dataset, cache_dir, weights_dir)
     mapping = ClassMap.parse(class_map) if class_map else None
-    if mapping is None and set(dataset.classes) != set(method.classes_):
-        raise ConfigError(
-            f"the model's classes {method.classes_} differ from {dataset_path}'s {dataset.classes}: "
-            "give a class map (--class-map MODEL_CLASS=TARGET,...,*=TARGET)"
-        )
+    check_classes(method.classes_, dataset.classes, mapping)  # before any episode is loaded
     same_data = dataset.fingerprint == training.get("dataset_fingerprint")
     if use_all or mapping is not None:
         ids = list(dataset.ids)
@@ -252,9 +250,9 @@ def evaluate_command(
         raise ConfigError(f"{model_dir}: the model was trained on all of {dataset_path}; it has no test split (--all)")
     else:
         ids = pipeline.split(seed, float(training.get("test_size", 0.2)))[1]
-    (evaluation,) = pipeline.evaluate(
-        method, pipeline.load(ids), seed, [noise_p], class_map=mapping, classes=dataset.classes
-    )
+    episodes = pipeline.load(ids)
+    with method_errors(method):
+        (evaluation,) = pipeline.evaluate(method, episodes, seed, [noise_p], class_map=mapping, classes=dataset.classes)
     if as_json:
         result = {
             "model": str(model_dir),
@@ -314,14 +312,14 @@ def identify_command(
     if frame is not None and gradcam_png is None:
         raise ConfigError("--frame chooses the Grad-CAM frame: give --gradcam PNG too")
     method, description = Method.load(model_dir)
-    if gradcam_png is not None and not method.can_explain():
-        raise ConfigError(f"method {method.name!r} cannot explain its decisions: it has no class activation maps")
     episode_dir = episode_dir.resolve()
     dataset = Dataset.open(episode_dir.parent)
     episode = dataset.load(episode_dir.name)
     pipeline = make_pipeline(dataset, cache_dir, weights_dir)
     ctx = pipeline.context(int(description.get("training", {}).get("seed", 0)))
-    proba = method.predict_proba([episode], ctx)[0]
+    with method_errors(method):  # explain first: --gradcam of a method that cannot explain fails before any work
+        explanation = method.explain(episode, ctx, frame) if method.can_explain() or gradcam_png else None
+        proba = method.predict_proba([episode], ctx)[0]
     probabilities = {c: float(v) for c, v in zip(method.classes_, proba, strict=True)}
     result: dict[str, Any] = {
         "episode": episode.id,
@@ -330,8 +328,7 @@ def identify_command(
         "probabilities": probabilities,
         "frames": None,
     }
-    if method.can_explain():
-        explanation = method.explain(episode, ctx, frame)
+    if explanation is not None:
         weights = explanation.frame_weights
         result["frames"] = [
             {"position": k, "index": i, "time": t, "attention": weights[k] if weights else None}

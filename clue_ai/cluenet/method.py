@@ -39,7 +39,7 @@ from clue_ai.features.backbones import (
     resolve_precision,
     weights_identity,
 )
-from clue_ai.features.store import FeatureStore, default_cache_dir
+from clue_ai.features.store import FeatureStore, open_store
 from clue_ai.methods.base import Explanation, Method, MethodContext
 from clue_ai.preprocess import frame_image, proprio_features, sampled_indices
 
@@ -131,7 +131,7 @@ class ClueAI(Method):
     # -- inputs -------------------------------------------------------------------------------
 
     def _store(self, ctx: MethodContext) -> FeatureStore:
-        return ctx.features if ctx.features is not None else FeatureStore(default_cache_dir(), device=ctx.device)
+        return ctx.features if ctx.features is not None else open_store(device=ctx.device)
 
     def _projection(self, store: FeatureStore) -> str:
         """The LSTM input projection's precision, resolved for the store's device: the one place both the
@@ -284,7 +284,7 @@ class ClueAI(Method):
     def resolved_weights(self, features: Any) -> dict[str, Any]:
         if "frames" not in self.params.modalities:
             return {}
-        store = features if features is not None else FeatureStore(default_cache_dir())
+        store = features if features is not None else open_store()
         spec = self.params.backbone_spec()
         # how the features were computed and the input projection's precision decide the results too
         extraction = {"precision": store.precision(spec), "trunk": store.trunk_mode(spec)}

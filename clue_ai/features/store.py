@@ -466,3 +466,22 @@ def verify_store(root: str | Path, fix: bool = False) -> StoreReport:
             path.unlink(missing_ok=True)
             report.removed += 1
     return report
+
+
+def open_store(
+    settings: Any = None,
+    *,
+    cache_dir: str | Path | None = None,
+    device: str | None = None,
+    weights_dir: str | Path | None = None,
+) -> FeatureStore:
+    """The feature store a command's settings point at: the one construction every command, worker and method uses.
+
+    ``settings`` is anything with ``cache_dir``, ``device`` and ``weights_dir`` (``Resources``, the benchmark's
+    options, a worker's run environment); a keyword given overrides it; what neither gives is the default
+    (``$CLUE_AI_CACHE`` or ``./cache/features``, CUDA when present).
+    """
+    cache_dir = cache_dir or getattr(settings, "cache_dir", None) or default_cache_dir()
+    device = device or getattr(settings, "device", None)
+    weights_dir = weights_dir or getattr(settings, "weights_dir", None)
+    return FeatureStore(cache_dir, device=device, weights_dir=weights_dir)

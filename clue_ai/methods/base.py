@@ -150,7 +150,7 @@ class Method(ABC):
         if not episodes:
             return np.zeros((0, len(classes)))
         proba = np.asarray(self._predict_proba(episodes, self._fitted_context(ctx)), dtype=np.float64)
-        self._check_probabilities(proba, len(episodes), len(classes))
+        check_probabilities(self.name, proba, len(episodes), classes)
         return proba
 
     def predict(self, episodes: Sequence[Episode], ctx: MethodContext) -> list[str]:
@@ -187,6 +187,25 @@ class Method(ABC):
 
     def _explain(self, episode: Episode, ctx: MethodContext, frame: int | None, target: str | None) -> Explanation:
         raise NotImplementedError
+
+    def align_proba(self, proba: np.ndarray, estimator_classes: Sequence[Any]) -> np.ndarray:
+        """``proba``, whose columns follow ``estimator_classes``, with its columns in the order of ``classes_``.
+
+        The rule of ``_predict_proba``: column ``k`` is ``ctx.classes[k]``. A scikit-learn estimator's
+        ``predict_proba`` follows its own ``classes_`` instead (sorted, and only the labels it was fitted on),
+        so return ``self.align_proba(estimator.predict_proba(X), estimator.classes_)``: every column moves to
+        its class, and a class absent from the training episodes gets a column of zeros.
+        """
+        classes = self._fitted_classes("align probabilities")
+        proba, names = np.asarray(proba, dtype=np.float64), [str(c) for c in estimator_classes]
+        if proba.ndim != 2 or proba.shape[1] != len(names):
+            raise MethodContractError(f"{self.name}: align_proba got shape {proba.shape} for the classes {names}")
+        unknown = sorted(set(names) - set(classes))
+        if unknown:
+            raise MethodContractError(f"{self.name}: align_proba got classes {unknown} that are not in {classes}")
+        aligned = np.zeros((len(proba), len(classes)))
+        aligned[:, [classes.index(name) for name in names]] = proba
+        return aligned
 
     @property
     def provenance(self) -> dict[str, Any]:
@@ -290,23 +309,24 @@ class Method(ABC):
         if problems:
             raise DataError(problems)
 
-    def _check_probabilities(self, proba: np.ndarray, n_episodes: int, n_classes: int) -> None:
-        if proba.shape != (n_episodes, n_classes):
-            raise MethodContractError(
-                f"{self.name}: predict_proba returned shape {proba.shape}, expected ({n_episodes}, {n_classes}) "
-                f"for {n_episodes} episodes and the classes {self.classes_}"
-            )
-        if not np.isfinite(proba).all() or (proba < -PROBABILITY_TOLERANCE).any():
-            raise MethodContractError(f"{self.name}: predict_proba returned negative or non-finite probabilities")
-        sums = proba.sum(axis=1)
-        worst = int(np.argmax(np.abs(sums - 1)))
-        if abs(sums[worst] - 1) > PROBABILITY_TOLERANCE:
-            raise MethodContractError(
-                f"{self.name}: predict_proba rows must sum to 1; row {worst} sums to {sums[worst]:.6f}"
-            )
-
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.params!r})"
+
+
+def check_probabilities(method: str, proba: np.ndarray, n_episodes: int, classes: Sequence[str]) -> None:
+    """The output contract of ``predict_proba``: ``[n_episodes, len(classes)]``, finite, non-negative, rows
+    summing to 1; a :class:`~clue_ai.errors.MethodContractError` naming ``method`` otherwise."""
+    if proba.shape != (n_episodes, len(classes)):
+        raise MethodContractError(
+            f"{method}: predict_proba returned shape {proba.shape}, expected ({n_episodes}, {len(classes)}) "
+            f"for {n_episodes} episodes and the classes {list(classes)}"
+        )
+    if not np.isfinite(proba).all() or (proba < -PROBABILITY_TOLERANCE).any():
+        raise MethodContractError(f"{method}: predict_proba returned negative or non-finite probabilities")
+    sums = proba.sum(axis=1)
+    worst = int(np.argmax(np.abs(sums - 1)))
+    if abs(sums[worst] - 1) > PROBABILITY_TOLERANCE:
+        raise MethodContractError(f"{method}: predict_proba rows must sum to 1; row {worst} sums to {sums[worst]:.6f}")
 
 
 def describe_params(params_type: type[BaseModel]) -> list[tuple[str, str, Any, str]]:
