@@ -261,7 +261,9 @@ def problems(report: dict[str, Any], require_imagenet: bool = False, require_gpu
         ]
     if require_gpu and report["device"]["device"] != "cuda":
         found.append("no CUDA GPU visible to torch")
-    found += [f"method {row['name']} ({row['entry_point']}): {row['error']}" for row in report["methods"] if not row["loads"]]
+    found += [
+        f"method {row['name']} ({row['entry_point']}): {row['error']}" for row in report["methods"] if not row["loads"]
+    ]
     for name, check in report["services"].items():
         if check is not None and not check["reachable"]:
             found.append(f"{name.replace('_', ' ')} {check.get('url') or check['address']}: {check['detail']}")

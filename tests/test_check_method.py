@@ -83,7 +83,9 @@ class _Sklearn(_Pixels):
         return np.stack([grid.mean(axis=(1, 3)).ravel() for grid in grids])
 
     def _fit(self, train, ctx) -> None:
-        self.model_ = make_pipeline(StandardScaler(), LogisticRegression()).fit(self._colour(train, ctx), [e.label for e in train])
+        self.model_ = make_pipeline(StandardScaler(), LogisticRegression()).fit(
+            self._colour(train, ctx), [e.label for e in train]
+        )
 
     def _predict_proba(self, episodes, ctx) -> np.ndarray:
         return self.align_proba(self.model_.predict_proba(self._colour(episodes, ctx)), self.model_.classes_)
@@ -152,8 +154,11 @@ def test_a_sound_frame_method_passes(sound, tmp_path):
         (_Reversed, r"column order: .*align_proba"),
         (_IgnoresInput, r"beats chance: accuracy 0.14 .* does not learn from its input \(it declares no streams\)"),
         (_Shifted, r"missing class: SAFE had no training episodes; .*LOC in column 0"),
-        (_Typo, r"'test-pixels'\): fit: method 'test-pixels' failed at .*test_check_method.py:\d+ \(in _fit\): "
-                r"AttributeError: .*temprature"),
+        (
+            _Typo,
+            r"'test-pixels'\): fit: method 'test-pixels' failed at .*test_check_method.py:\d+ \(in _fit\): "
+            r"AttributeError: .*temprature",
+        ),
     ],
 )
 def test_broken_methods_fail_with_a_clear_message(broken, message, tmp_path):

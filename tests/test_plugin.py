@@ -107,6 +107,37 @@ def test_python_example_of_the_docs_runs(on_path: Path, tmp_path: Path):
     assert set(namespace["predicted"]) <= set(CLASSES)
 
 
+def test_the_scikit_learn_example_passes_the_contract_check(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """The page's second method: a scikit-learn estimator on cached MFCCs, its columns put in order by align_proba."""
+    (tmp_path / "mfcc_logistic.py").write_text(doc_file("mfcc_logistic.py"))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    try:
+        from mfcc_logistic import MfccLogistic
+
+        check_method(MfccLogistic, workdir=tmp_path / "check")
+    finally:
+        sys.modules.pop("mfcc_logistic", None)
+
+
+def test_command_line_walkthrough_runs_as_written(plugin_path: Path, tmp_path: Path):
+    """The page's train / evaluate / identify lines, in a folder holding data/sim-quick (episodes ep0000...)."""
+    episodes = [dataclasses.replace(e, id=f"ep{n:04d}") for n, e in enumerate(make_scene_dataset(3, seed=0))]
+    writer = DatasetWriter(tmp_path / "data" / "sim-quick", name="sim-quick", classes=CLASSES)
+    for episode in episodes:
+        writer.write(episode)
+    writer.finalize()
+    walkthrough = next(code for lang, code in doc_blocks() if lang == "console" and "clue-ai train" in code)
+    lines = [line.removeprefix("$ ") for line in walkthrough.splitlines() if line.startswith("$ ")]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(plugin_path), os.environ.get("PYTHONPATH", "")])}
+    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
+    for line in lines:
+        done = subprocess.run(
+            ["bash", "-euo", "pipefail", "-c", line], cwd=tmp_path, env=env, capture_output=True, text=True
+        )
+        assert done.returncode == 0, f"{line}\n{done.stdout}{done.stderr}"
+    assert (tmp_path / "models" / "centroid").is_dir() and "ep0000" in done.stdout
+
+
 def test_listed_by_the_cli_in_a_fresh_process(plugin_path: Path):
     executable = shutil.which("clue-ai")
     assert executable, "the clue-ai console script is not installed"

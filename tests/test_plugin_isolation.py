@@ -113,11 +113,17 @@ def test_every_other_method_still_trains_from_the_cli(twins, scenes, tmp_path):
 
 def test_doctor_marks_exactly_the_broken_entries(twins, site):
     (site / "broken_plugin-0.1.dist-info").mkdir()
-    (site / "broken_plugin-0.1.dist-info" / "METADATA").write_text("Metadata-Version: 2.1\nName: broken\nVersion: 0.1\n")
+    (site / "broken_plugin-0.1.dist-info" / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: broken\nVersion: 0.1\n"
+    )
     (site / "broken_plugin-0.1.dist-info" / "entry_points.txt").write_text("[clue_ai.methods]\nbad = nowhere:X\n")
     rows = doctor.registered_methods()
     broken = {(row["name"], row["entry_point"], row["distribution"]) for row in rows if not row["loads"]}
-    assert broken == {("twin", "twin_a:Plugin", "twin-a"), ("twin", "twin_b:Plugin", "twin-b"), ("bad", "nowhere:X", "broken")}
+    assert broken == {
+        ("twin", "twin_a:Plugin", "twin-a"),
+        ("twin", "twin_b:Plugin", "twin-b"),
+        ("bad", "nowhere:X", "broken"),
+    }
     assert all(row["loads"] for row in rows if row["name"] in ("clue-ai", "ipca-hmm", "violet-lstm"))
     problems = doctor.problems({"backbones": [], "device": {}, "services": {}, "methods": rows})
     assert any(line.startswith("method twin (twin_a:Plugin): ") for line in problems)

@@ -75,7 +75,7 @@ from clue_ai.preprocess import (
     mfcc_features,
     sampled_indices,
 )
-from clue_ai.settings import default_cache_dir, default_device  # noqa: F401 (re-exported)
+from clue_ai.settings import default_cache_dir, default_device
 
 log = logging.getLogger(__name__)
 

@@ -8,6 +8,11 @@ and call the subclass's ``_fit`` / ``_predict_proba`` (and optionally ``_explain
 method needs only its ``Params`` and those two private methods; ``save``/``load`` work for every
 method (a JSON description beside a pickle of the fitted object).
 
+Column ``k`` is ``classes_[k]`` (= ``ctx.classes``), and a class without training episodes keeps its
+column, of zeros. No shape check can see a column order, so :meth:`Method.align_proba` does the
+reordering a scikit-learn estimator's own (sorted, seen-only) ``classes_`` need, and
+``check_method`` tests it.
+
 One error type per violation, everywhere: bad parameters are a ``ConfigError``; episodes without
 a stream the method uses, with a label outside the classes, or training episodes carrying
 test-time noise are a ``DataError`` naming the episode; predicting before fitting is a

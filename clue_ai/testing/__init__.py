@@ -163,8 +163,8 @@ class _Checks:
             after = first.predict_proba(test, ctx)
             self.close("fit never sees noise", proba, after, "predicting noisy episodes changed the model")
             pipeline = Pipeline(_InMemory(train + test), store, "cpu", PREPROCESS)
-            plain = pipeline.evaluate(self.new().fit(train, ctx), test, seed=0)[0].proba
-            swept = pipeline.evaluate(self.new().fit(train, ctx), test, seed=0, noise_levels=(0.0, 0.5))[0].proba
+            plain = pipeline.evaluate(first, test, seed=0)[0].proba  # first and second: equal fits (deterministic)
+            swept = pipeline.evaluate(second, test, seed=0, noise_levels=(0.0, 0.5))[0].proba
             self.close("fit never sees noise", plain, swept, "clean predictions depend on the noise levels run")
 
         with self.step("search space"):

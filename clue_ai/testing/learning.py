@@ -45,11 +45,13 @@ def learning_problem(
     rows, columns = linear_sum_assignment(confusion, maximize=True)
     permuted = confusion[rows, columns].sum() / len(episodes)
     if permuted >= max(needed, PERMUTED):
-        moved = [f"{classes[r]} in column {c}" for r, c in zip(rows, columns, strict=True) if r != c and confusion[r, c]]
+        moved = [
+            f"{classes[r]} in column {c}" for r, c in zip(rows, columns, strict=True) if r != c and confusion[r, c]
+        ]
         return "column order", (
             f"accuracy {accuracy:.2f}, but {permuted:.2f} with {', '.join(moved)}: the columns of predict_proba "
             f"must follow ctx.classes {classes}, with a zero column for a class without training episodes "
-            "(self.align_proba(estimator.predict_proba(X), estimator.classes_) puts a scikit-learn estimator's columns so)"
+            "(self.align_proba(estimator.predict_proba(X), estimator.classes_) orders a scikit-learn estimator's)"
         )
     uses = ", ".join(streams) or "no streams"
     return "beats chance", (
