@@ -9,9 +9,11 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
+from clue_ai.errors import MethodContractError
 from clue_ai.methods import Method, available_methods
 from clue_ai.preprocess import NoisyFrames, visual_frames
 from clue_ai.testing import MethodCheckFailed, check_method
+from clue_ai.testing.scenes import CLASSES
 
 QUICK = {
     "clue-ai": {"backbone": "alexnet", "pretrained": "random", "epochs": 6, "hidden": 16, "fusion_hidden": 16,
@@ -164,3 +166,16 @@ def test_a_sound_frame_method_passes(sound, tmp_path):
 def test_broken_methods_fail_with_a_clear_message(broken, message, tmp_path):
     with pytest.raises(MethodCheckFailed, match=message):
         check_method(broken, workdir=tmp_path)
+
+
+def test_align_proba_puts_estimator_columns_in_class_order_with_zeros_for_unseen_classes():
+    method = _Pixels()
+    method.classes_ = list(CLASSES)
+    proba = np.array([[0.2, 0.8], [0.6, 0.4]])  # an estimator that saw only FCA and LOC, sorted
+    aligned = method.align_proba(proba, np.array(["FCA", "LOC"]))
+    assert aligned.shape == (2, len(CLASSES))
+    np.testing.assert_array_equal(aligned[:, CLASSES.index("FCA")], proba[:, 0])
+    np.testing.assert_array_equal(aligned[:, CLASSES.index("LOC")], proba[:, 1])
+    assert aligned[:, [CLASSES.index(c) for c in CLASSES if c not in ("FCA", "LOC")]].sum() == 0
+    with pytest.raises(MethodContractError, match=r"classes \['MYSTERY'\] that are not in"):
+        method.align_proba(proba, ["FCA", "MYSTERY"])

@@ -16,8 +16,8 @@ from click.testing import CliRunner
 
 from clue_ai import doctor
 from clue_ai.cli import main
-from clue_ai.errors import ConfigError
-from clue_ai.methods import available_methods, get_method, registry
+from clue_ai.errors import ConfigError, MethodError
+from clue_ai.methods import MethodContext, available_methods, get_method, method_errors, registry
 from clue_ai.testing.scenes import CLASSES, make_scene_dataset
 from tests.conftest import write_dataset
 
@@ -145,3 +145,17 @@ def test_an_error_in_plugin_code_is_one_line_naming_the_method_file_and_line(sit
     assert debug.exit_code == 1
     assert "Traceback (most recent call last)" in debug.stderr and f'typo_plugin.py", line {TYPO_LINE}' in debug.stderr
     assert debug.stderr.strip().splitlines()[-1].startswith(f"error: method 'typo' failed at {where}")
+
+
+def test_method_errors_locates_the_plugins_exception_and_lets_kept_and_suite_errors_through(site):
+    install(site, "typo-plugin", "typo_plugin", "typo", field="temprature")
+    method, train = get_method("typo")(), make_scene_dataset(1, seed=0)
+    ctx = MethodContext(classes=CLASSES)
+    with pytest.raises(MethodError) as located, method_errors(method):
+        method.fit(train, ctx)
+    assert (located.value.file, located.value.line) == (str(site / "typo_plugin.py"), TYPO_LINE)
+    assert located.value.method == "typo" and isinstance(located.value.__cause__, AttributeError)
+    with pytest.raises(AttributeError), method_errors(method, keep=(AttributeError,)):  # e.g. a tuner's prune
+        method.fit(train, ctx)
+    with pytest.raises(ConfigError, match="bad value"), method_errors(method):
+        raise ConfigError("bad value")  # the suite's own errors already say what is wrong
