@@ -22,7 +22,7 @@ from benchmark.settings import BenchOptions
 from benchmark.spec import ExperimentSpec, Profile, load_profile, variant_params
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
-from clue_ai.features.store import FeatureStore
+from clue_ai.features.store import open_store
 from clue_ai.methods import Method, get_method
 from clue_ai.preprocess import PreprocessConfig
 
@@ -133,7 +133,7 @@ def plan(
     if spec.test_dataset is not None:
         test_path = resolve_dataset(spec, profile, options, progress, spec.test_dataset)
         test = (test_path.resolve(), Dataset.open(test_path).fingerprint)
-    store = FeatureStore(options.cache_dir, device=options.device, weights_dir=options.weights_dir)
+    store = open_store(options)
     return expand(
         spec,
         options.profile,

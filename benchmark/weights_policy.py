@@ -13,7 +13,7 @@ from typing import Any
 from benchmark.settings import BenchOptions
 from benchmark.spec import ExperimentSpec, Profile, load_profile, variant_params
 from clue_ai.errors import ConfigError
-from clue_ai.features.store import FeatureStore
+from clue_ai.features.store import open_store
 from clue_ai.methods import Method, get_method
 
 
@@ -36,7 +36,7 @@ def check_pretrained(specs: Sequence[ExperimentSpec], options: BenchOptions) -> 
     profile = load_profile(options.profile)
     if not profile.require_pretrained or options.allow_random_weights:
         return
-    store = FeatureStore(options.cache_dir, device=options.device, weights_dir=options.weights_dir)
+    store = open_store(options)
     missing = random_weight_variants(specs, profile, lambda method: method.resolved_weights(store))
     if missing:
         shown = "; ".join(missing[:4]) + (f"; and {len(missing) - 4} more" if len(missing) > 4 else "")

@@ -40,9 +40,8 @@ from threadpoolctl import threadpool_limits
 from clue_ai.data import Dataset, Episode
 from clue_ai.errors import ConfigError
 from clue_ai.features.backbones import BackboneSpec
-from clue_ai.features.store import FeatureStore
+from clue_ai.features.store import FeatureStore, open_store
 from clue_ai.preprocess import PreprocessConfig, mfcc_features, proprio_features, sample_frame_indices
-from clue_ai.settings import default_cache_dir
 from clue_ai.splits import stratified_split
 
 PAPER_SINGLE_MODALITY_F1 = {"proprio": 50.5, "audio": 80.5, "vision": 88.7}
@@ -199,7 +198,7 @@ def extract(
     """One pass over the dataset: the features of each probe's feature set, per episode (None where a stream is
     absent). The pretrained vision features come from ``store`` (default: the feature store's default place)."""
     config = PreprocessConfig()
-    batched = {"vision-pretrained": pretrained_vision_features(store or FeatureStore(default_cache_dir()))}
+    batched = {"vision-pretrained": pretrained_vision_features(store or open_store())}
     sets = {spec.feature_set: spec.name for spec in PROBES if spec.name in families and spec.feature_set in FEATURES}
     sets.update(
         {spec.feature_set: spec.name for spec in PROBES if spec.name in families and spec.feature_set in batched}

@@ -152,8 +152,7 @@ def audit(
     from clue_ai.audit import FAMILIES, markdown, write
     from clue_ai.audit import audit as run_audit
     from clue_ai.errors import ConfigError
-    from clue_ai.features.store import FeatureStore
-    from clue_ai.settings import default_cache_dir
+    from clue_ai.features.store import open_store
 
     limits = {}
     for item in thresholds:
@@ -164,7 +163,7 @@ def audit(
             raise ConfigError(f"--threshold {item!r}: expected PROBE=F1, e.g. process=30") from None
     dataset = Dataset.open(path)
     with progress_bar("reading episodes", len(dataset)) as advance:
-        store = FeatureStore(cache_dir or default_cache_dir())
+        store = open_store(cache_dir=cache_dir)
         families = probes or FAMILIES
         report = run_audit(dataset, seeds=seeds, thresholds=limits, families=families, progress=advance, store=store)
     console = state().out
