@@ -164,9 +164,40 @@ def _render_table(rec: _Recorded, output: Output, labels: list[str]) -> str:
         for label in labels
     ]
     table = _write_table(rec, Table(output.name, rec.spec.title, output.metrics, rows, reason))
+    table += weights_note(rec.grouped, labels)
     if TIMINGS & set(output.metrics):
         table += "\n" + timing_note([run for label in labels for run in rec.grouped[label]])
     return table
+
+
+def weights_note(grouped: dict[str, list], labels: Sequence[str]) -> str:
+    """Under a table: which rows' visual features came from ImageNet weights and which from random ones (from the
+    runs' ``weights_provenance`` tags), so no reader takes a random-weights row for the paper's pretrained one."""
+    rows: dict[str, list[str]] = {}
+    for label in labels:
+        for provenance in sorted({r.data.tags.get("weights_provenance", "none") for r in grouped[label]}):
+            rows.setdefault(_weights_words(provenance), []).append(label)
+    if set(rows) <= {"no backbone"}:
+        return ""
+    parts = [
+        f"{words}: {', '.join(names)}"
+        for words, names in sorted(rows.items(), key=lambda kv: not kv[0].startswith("ImageNet"))
+    ]
+    return "\n*Visual features by row — " + "; ".join(parts) + ".*\n"
+
+
+def _weights_words(provenance: str) -> str:
+    """A run's recorded backbone provenance in words: where its weights came from, or that it used none."""
+    try:
+        info = json.loads(provenance)
+    except json.JSONDecodeError:
+        info = None
+    if not isinstance(info, dict) or "weights" not in info:
+        return "no backbone"
+    if info["weights"] == "random":
+        return f"random weights ({info.get('backbone')}, not ImageNet)"
+    source = info.get("package") or info.get("source") or "file"
+    return f"ImageNet weights ({info.get('backbone')}, {source}, sha256 {str(info.get('sha256', '?'))[:8]})"
 
 
 def timing_note(runs: Sequence) -> str:
@@ -266,7 +297,7 @@ def _render_noise(rec: _Recorded, output: Output, labels: list[str]) -> str:
         return ""
     chance = chance_f1(clean.truth, clean.n_classes) if len(clean) else None
     figure = rec.figure(output, noise_bars_png(series, rec.spec.title, chance), rec.spec.title)
-    return figure + "\n" + "\n".join(blocks)
+    return figure + "\n" + "\n".join(blocks) + weights_note(rec.grouped, list(series))
 
 
 def _slug(label: str) -> str:
@@ -352,8 +383,11 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
         "paper's Baxter recordings, so they are not expected to match the paper's values, which are printed "
         "beside them for orientation. "
         + (
-            "The backbones ran with **random (not ImageNet) weights**, because pretrained weights were not "
-            "available on the machine that produced this report."
+            (
+                "Backbones without ImageNet weights on the machine that produced this report ran with **random "
+                "(not ImageNet) weights**; under each table a line says which rows saw ImageNet features "
+                "(EfficientNet-Lite0's install with the suite) and which random ones."
+            )
             if random_weights
             else "The backbones ran with the weights recorded below."
         ),
