@@ -80,3 +80,18 @@ def test_a_damaged_copy_in_the_weights_dir_is_refused(tmp_path):
     (tmp_path / packaged.path.name).write_bytes(packaged.path.read_bytes()[:1000])
     with pytest.raises(ConfigError, match=r"efficientnet-lite0-57934424\.pth: SHA-256 .* does not start with 57934424"):
         resolve_weights(BackboneSpec(name=LITE0), weights_dir=tmp_path)
+
+
+def test_the_paper_profile_refuses_only_the_paper_backbones_without_their_checkpoints():
+    """Without torchvision's checkpoints the paper profile names the VGG16/AlexNet/ResNet rows; the EfficientNet-Lite0
+    row, whose weights install with the suite, runs everywhere."""
+    from benchmark.spec import load_profile, load_spec
+    from benchmark.weights_policy import random_weight_variants
+    from clue_ai.features.store import FeatureStore
+
+    store = FeatureStore(Path("unused"), device="cpu")
+    spec = load_spec("feature_extraction")
+    refused = random_weight_variants([spec], load_profile("paper"), lambda method: method.resolved_weights(store))
+    assert len(refused) == len(spec.variants) - 1
+    assert not [row for row in refused if "EfficientNet" in row]
+    assert "feature_extraction / VGG16 (vgg16)" in refused
