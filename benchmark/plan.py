@@ -2,9 +2,10 @@
 
 Expansion gives one :class:`RunConfig` per (variant, seed). Its :attr:`~RunConfig.config_hash` covers
 the method, its complete validated parameters, the resolved pretrained weights, the dataset's
-fingerprint, the seed, the split, the preprocessing, the noise levels and a cross-dataset spec's
-test data — never a name or a path — so a recorded run is recognised, and skipped or copied, whatever
-spec, profile or folder asks for it again. :func:`plan` resolves a spec's datasets and weights first.
+fingerprint, the seed, the split, the preprocessing, the noise levels with the corrupted recording's
+seed, and a cross-dataset spec's test data — never a name or a path — so a recorded run is recognised,
+and skipped or copied, whatever spec, profile or folder asks for it again. :func:`plan` resolves a
+spec's datasets and weights first.
 """
 
 from __future__ import annotations
@@ -24,10 +25,12 @@ from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
 from clue_ai.features.store import open_store
 from clue_ai.methods import Method, get_method
-from clue_ai.preprocess import PreprocessConfig
+from clue_ai.preprocess import NOISE_SEED, PreprocessConfig
 
 NOT_IDENTITY = frozenset({"spec_name", "variant", "profile", "dataset_path", "test_dataset_path"})
 """The fields of a run that name or locate it without deciding its result: left out of its hashes."""
+HASHED_WHEN_SET = frozenset({"noise_seed"})
+"""Fields added after runs were recorded: hashed only when set, so the runs that do not use them keep their identity."""
 
 
 class RunConfig(BaseModel):
@@ -46,6 +49,7 @@ class RunConfig(BaseModel):
     test_size: float
     preprocess: dict[str, Any]
     test_noise: list[float]
+    noise_seed: int | None = None  # the corrupted recording's (clue_ai.preprocess.NOISE_SEED) when a level is noisy
     test_dataset_path: str | None = None
     test_dataset_fingerprint: str | None = None
     class_map: dict[str, str] | None = None
@@ -55,16 +59,17 @@ class RunConfig(BaseModel):
     @property
     def config_hash(self) -> str:
         """Identifies the run: its result-determining fields (not :data:`NOT_IDENTITY`)."""
-        return _digest(self.model_dump(exclude=NOT_IDENTITY))
+        return self._digest(NOT_IDENTITY)
 
     @property
     def variant_hash(self) -> str:
         """Identifies the variant across its seeds (the parent run)."""
-        return _digest(self.model_dump(exclude=NOT_IDENTITY | {"seed"}))
+        return self._digest(NOT_IDENTITY | {"seed"})
 
-
-def _digest(fields: dict[str, Any]) -> str:
-    return hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    def _digest(self, exclude: frozenset[str]) -> str:
+        fields = self.model_dump(exclude=exclude)
+        hashed = {k: v for k, v in fields.items() if v is not None or k not in HASHED_WHEN_SET}
+        return hashlib.sha256(json.dumps(hashed, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def expand(
@@ -109,6 +114,7 @@ def expand(
                     test_size=profile.test_size or spec.test_size,
                     preprocess=preprocess,
                     test_noise=list(noise),
+                    noise_seed=NOISE_SEED if any(p > 0 for p in noise) else None,
                     test_dataset_path=str(test_dataset[0]) if test_dataset else None,
                     test_dataset_fingerprint=test_dataset[1] if test_dataset else None,
                     class_map=spec.class_map,

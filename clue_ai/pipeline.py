@@ -9,8 +9,9 @@ cross-validation folds), ``clue-ai train`` and ``clue-ai evaluate`` — so they 
 * **Fit** on the training episodes as loaded: clean, never transformed.
 * **Test-time transforms.** For each pixel-dropout level ``p`` the test episodes are handed to
   ``predict_proba`` through :func:`clue_ai.preprocess.with_pixel_dropout` (level 0 = the clean
-  episodes themselves). The noise seed is derived from the run's seed (:func:`noise_seed`), so
-  every seed sees different masks and the same seed always the same ones.
+  episodes themselves), with the fixed :data:`~clue_ai.preprocess.NOISE_SEED`: one corrupted
+  recording per (episode, frame, p), the same for every seed and method, so a seed's noisy test
+  features are those another seed or method already extracted wherever their test sets overlap.
 * **Scores** per level (:func:`clue_ai.metrics.score`) over the test set's classes. A
   :class:`ClassMap` maps the model's classes onto another label set first (a model trained on the
   simulator's seven classes scored as SAFE-vs-anomaly on imported real recordings): each target
@@ -41,12 +42,6 @@ from clue_ai.preprocess import PixelDropout, PreprocessConfig, with_pixel_dropou
 from clue_ai.splits import dataset_split
 
 log = logging.getLogger("clue_ai.pipeline")
-NOISE_STREAM = 0x6E6F6973  # "nois": keeps the noise seed apart from every other use of the run seed
-
-
-def noise_seed(run_seed: int) -> int:
-    """The pixel-dropout seed of a run: derived from its seed, different for every seed."""
-    return int(np.random.SeedSequence([int(run_seed), NOISE_STREAM]).generate_state(1)[0])
 
 
 @dataclass(frozen=True)
@@ -220,7 +215,7 @@ class Pipeline:
         ctx = self.context(seed)
         out = []
         for p in noise_levels:
-            episodes = [with_pixel_dropout(e, PixelDropout(p, noise_seed(seed))) for e in test]
+            episodes = [with_pixel_dropout(e, PixelDropout(p)) for e in test]
             before = self._extracted()
             start = time.perf_counter()
             proba = method.predict_proba(episodes, ctx)

@@ -18,8 +18,12 @@ Choices the paper leaves open, and what this module does:
   0 with probability ``p`` — the paper's "each pixel of the image is flipped to zero". Every
   consumer of the frames (the backbone's crop, IPCA's small image, the scene parser) therefore
   sees the same corrupted recording, and a method cannot forget to apply it. The mask depends
-  only on (noise seed, episode id, frame index), so any subset of frames gets the same noise; the
-  view's :attr:`NoisyFrames.transform` identity is what the feature store keys noisy features on.
+  only on (episode id, frame index, p) — each pixel's uniform draw on (:data:`NOISE_SEED`, episode
+  id, frame index), dropped when below ``p`` — so any subset of frames gets the same noise, every
+  run seed and method sees the same corrupted test set (one realisation per (episode, frame, p),
+  extracted once), and the levels are nested: a pixel dropped at ``p`` is dropped at every larger
+  level. The view's :attr:`NoisyFrames.transform` identity is what the feature store keys noisy
+  features on.
   (Until 0.1 the mask was drawn on each method's own resized image instead; at the quick
   profile's 320×240 recordings the backbone's 240 → 224 resize makes the two nearly the same.)
 * **MFCC.** Audio is resampled to ``audio_rate`` and a window of ``window_s`` seconds ending at
@@ -138,6 +142,12 @@ def pixel_dropout(image: np.ndarray, p: float, rng: np.random.Generator) -> np.n
     return image * keep[..., None].astype(image.dtype)
 
 
+NOISE_SEED = 0x636C7565  # "clue"
+"""The seed of the corrupted recording: fixed, not the run's, so that one realisation per (episode, frame, p)
+serves every seed and method (their paired tests then compare them on the same corrupted test set, and
+its features are extracted once). A different value is another draw of the noise."""
+
+
 def noise_rng(seed: int, episode_id: str, frame_index: int) -> np.random.Generator:
     """The generator for one frame's noise: independent of which other frames are processed."""
     episode_key = int.from_bytes(hashlib.sha256(episode_id.encode()).digest()[:8], "little")
@@ -146,10 +156,11 @@ def noise_rng(seed: int, episode_id: str, frame_index: int) -> np.random.Generat
 
 @dataclass(frozen=True)
 class PixelDropout:
-    """Test-time noise: each recorded pixel is set to 0 with probability ``p``, seeded per frame."""
+    """Test-time noise: each recorded pixel is set to 0 with probability ``p``, seeded per frame
+    (by :data:`NOISE_SEED` unless a test asks for another draw)."""
 
     p: float
-    seed: int
+    seed: int = NOISE_SEED
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.p <= 1.0:

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from clue_ai.pipeline import Pipeline
 from clue_ai.preprocess import (
+    NOISE_SEED,
     PixelDropout,
     PreprocessConfig,
     crop_and_resize,
@@ -105,6 +109,40 @@ def test_the_noisy_view_drops_recorded_pixels_and_leaves_the_episode_alone():
     assert with_pixel_dropout(clean, PixelDropout(0.0, seed=2)) is clean
     with pytest.raises(ValueError, match="already carry"):
         with_pixel_dropout(noisy, PixelDropout(0.1, seed=3))
+
+
+def test_the_levels_of_a_sweep_corrupt_one_recording_further():
+    clean = make_episode(n_frames=2, size=(64, 64))
+    clean.frames[:] = 200
+    dropped = {p: np.all(with_pixel_dropout(clean, PixelDropout(p)).frames[1] == 0, axis=2) for p in (0.2, 0.6)}
+    assert PixelDropout(0.2).seed == NOISE_SEED
+    assert np.all(dropped[0.6][dropped[0.2]]) and dropped[0.6].sum() > dropped[0.2].sum()
+
+
+class _SeesTheTestSet:
+    """A fitted method's stand-in: remembers the frames and their transform each ``predict_proba`` was handed."""
+
+    def __init__(self) -> None:
+        self.classes_ = ["SAFE", "LOC"]
+        self.seen: list[tuple[dict | None, np.ndarray]] = []
+
+    def predict_proba(self, episodes, ctx) -> np.ndarray:
+        self.seen += [(frames_transform(e), np.asarray(e.frames)) for e in episodes]
+        return np.full((len(episodes), 2), 0.5)
+
+
+def test_every_seed_is_tested_on_the_same_corrupted_recording():
+    test = [make_episode(f"ep{i}", "SAFE", seed=i, n_frames=3) for i in range(2)]
+    pipeline = Pipeline(SimpleNamespace(classes=["SAFE", "LOC"]), None, "cpu")
+    by_seed = []
+    for seed in (0, 7):
+        method = _SeesTheTestSet()
+        pipeline.evaluate(method, test, seed, noise_levels=(0.0, 0.5))
+        by_seed.append(method.seen)
+    for (transform_a, frames_a), (transform_b, frames_b) in zip(*by_seed, strict=True):
+        assert transform_a == transform_b and transform_a in (None, {"pixel_dropout": 0.5, "seed": NOISE_SEED})
+        np.testing.assert_array_equal(frames_a, frames_b)
+    assert not np.array_equal(by_seed[0][0][1], by_seed[0][2][1])  # the noise reached the frames
 
 
 def test_normalisation_layout_and_statistics():

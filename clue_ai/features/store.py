@@ -13,7 +13,10 @@ fingerprint is the episode's own (``Episode.dataset_fingerprint``, set when it i
 episodes of several datasets can share a call. Without one (episodes built in memory) a frame is
 keyed by the SHA-256 of its raw pixels instead, which is just as safe. The transform is the
 identity of the test-time noise the episode's frames carry
-(:func:`clue_ai.preprocess.frames_transform`); clean features are shared by every noise seed.
+(:func:`clue_ai.preprocess.frames_transform`: the level p and the corrupted recording's seed,
+:data:`clue_ai.preprocess.NOISE_SEED` in every run), so one noisy entry per (episode, frame, p) serves
+every run seed and method; clean features are shared by every noise level. Noisy entries written when
+the seed was derived from each run's seed carry that seed in their key: no key asks for them again.
 MFCCs (librosa, ~10 ms per episode but an import of seconds) are cached the same way when a
 fingerprint is known; gripper signals are cheaper to compute than to read and are not cached.
 
