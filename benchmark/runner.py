@@ -57,15 +57,16 @@ def run_specs(
     options: BenchOptions,
     on_run_done: Callable[[RunConfig, str | None], None] | None = None,
     progress: SimulationProgress | None = None,
-    on_planned: Callable[[int], None] | None = None,
+    on_planned: Callable[[list[RunConfig]], None] | None = None,
 ) -> BenchResult:
-    """Plan every spec, then skip, copy and execute spec by spec; ``on_planned(total)``, ``on_run_done(run, error)``.
+    """Plan every spec, then skip, copy and execute spec by spec; ``on_planned(runs)``, ``on_run_done(run, error)``.
 
     Every spec is planned first (simulating a missing dataset, reported to ``progress``), so
-    ``on_planned`` gets the whole reproduction's count of runs to do and a progress bar's ETA covers
-    all of it. Specs then run one after another so that a later spec finds the runs an earlier one
-    recorded: a run whose config hash is finished in another spec's experiment (the paper reuses its
-    VGG16-LSTM result in four tables) is copied with its artifacts instead of being trained again.
+    ``on_planned`` gets the whole reproduction's runs to do, in the order they are handed out, and a
+    progress bar's ETA covers all of it (weighing each run by its cost: :mod:`benchmark.work`). Specs
+    then run one after another so that a later spec finds the runs an earlier one recorded: a run whose
+    config hash is finished in another spec's experiment (the paper reuses its VGG16-LSTM result in four
+    tables) is copied with its artifacts instead of being trained again.
     """
     check_pretrained(specs, options)  # before any dataset is simulated or opened, before the store exists
     profile = load_profile(options.profile)  # a bad profile fails before any store is created
@@ -92,7 +93,7 @@ def run_specs(
             result.skipped += len(runs) - len(pending)
             planned.append((spec, runs, experiment_id, pending))
         if on_planned:
-            on_planned(result.planned - result.skipped)
+            on_planned([run for *_, pending in planned for run in pending])
         for spec, runs, experiment_id, pending in planned:
             seeds = {label: sum(1 for r in runs if r.variant == label) for label in {r.variant for r in runs}}
             dispatch = SpecDispatch(run_store, experiment_id, spec.name, base_tags, threads, options, result, seeds)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 
+import pytest
 from rich.console import Console
 from rich.progress import Progress
 
@@ -69,3 +70,34 @@ def test_simulating_a_missing_profile_dataset_reports_its_episodes(tmp_path):
     path = resolve_dataset(spec, profile, BenchOptions(data_dir=tmp_path), progress)
     assert len(Dataset.open(path).ids) == 2
     assert progress.calls == [("start", 2, 0), ("advance", 1), ("advance", 1)]
+
+
+def test_the_eta_weighs_each_run_by_its_cost():
+    bar, out, clock = _bar_to_a_file()
+    runs = Ticker(bar, bar.add_task("runs", total=None))
+    runs.start(10.0, count=4)  # two average runs, then two noise runs of cost 4 each
+    for minute in (1, 2):
+        clock[0] = 60.0 * minute
+        runs(1.0)
+    assert out.getvalue().strip().splitlines()[-1] == "runs: 2/4, 2.0 min elapsed, ETA 8.0 min"  # not 2.0 min
+    assert bar.tasks[runs.task].fields["items"] == (2, 4)
+
+
+def _run(seed: int, variant: str = "full", noise: tuple[float, ...] = (0.0, 0.5), weights: dict | None = None):
+    from benchmark.plan import RunConfig
+
+    return RunConfig(
+        spec_name="noise", variant=variant, method="clue-ai", params={"variant": variant}, seed=seed,
+        weights={"backbone": "vgg16"} if weights is None else weights, dataset_path="d", dataset_fingerprint="f",
+        test_size=0.5, preprocess={}, test_noise=list(noise), profile="quick",
+    )  # fmt: skip
+
+
+def test_a_noisy_level_costs_its_test_frames_once_per_episode_not_once_per_seed_and_method():
+    from benchmark.work import NOISY_LEVEL_WORK, run_work
+
+    runs = [_run(0), _run(1), _run(2), _run(0, "vision"), _run(1, "vision"), _run(0, "clean", noise=(0.0,))]
+    runs.append(_run(0, "no backbone", weights={}))
+    work = [run_work(runs)[r.config_hash] for r in runs]
+    first, halves = 1 + NOISY_LEVEL_WORK, [1 + NOISY_LEVEL_WORK / 2, 1 + NOISY_LEVEL_WORK / 4]
+    assert work == pytest.approx([first, *halves, 1.0, 1.0, 1.0, 1.0])  # a later seed: the episodes not yet tested

@@ -452,7 +452,7 @@ def test_every_spec_is_planned_before_any_run_so_the_progress_total_is_the_whole
         [load_spec(tiny_setup["spec"]), load_spec(second_path)],
         options,
         on_run_done=lambda run, error: events.append(("done", run.spec_name)),
-        on_planned=lambda total: events.append(("planned", total)),
+        on_planned=lambda runs: events.append(("planned", len(runs))),
     )
     assert result.planned == 6 and not result.failures
     assert events[0] == ("planned", 6) and [e for e in events if e[0] == "planned"] == [("planned", 6)]

@@ -28,15 +28,22 @@ def run_options(func):
 def _run(specs, options) -> bool:
     """Run the specs with a progress bar; print a summary; True when no run failed."""
     from benchmark.runner import run_specs
+    from benchmark.work import run_work
 
     out = state().out
+    work: dict[str, float] = {}
+
+    def planned(runs) -> None:  # the bar counts runs; its ETA weighs each by its expected cost (noisy levels)
+        work.update(run_work(runs))
+        advance.start(sum(work[run.config_hash] for run in runs), count=len(runs))
+
     with progress_bar("runs", None) as advance:
         result = run_specs(
             specs,
             options,
-            on_run_done=lambda run, error: advance(),
+            on_run_done=lambda run, error: advance(work.get(run.config_hash, 1.0)),
             progress=advance.sibling("simulating episodes"),  # shown only when a profile dataset is simulated
-            on_planned=advance.start,
+            on_planned=planned,
         )
     out.print(
         f"{result.planned} runs planned, {result.skipped} already recorded, {result.copied} copied from other specs, "

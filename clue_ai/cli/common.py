@@ -14,11 +14,13 @@ from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    Task,
     TaskID,
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+from rich.text import Text
 
 from clue_ai.errors import ClueAIError, MethodError
 
@@ -86,7 +88,7 @@ def progress_bar(description: str, total: int | None) -> Iterator[Ticker]:
     columns = [
         TextColumn("[bold]{task.description}"),
         BarColumn(),
-        MofNCompleteColumn(),
+        CountColumn(),
         TimeElapsedColumn(),
         TimeRemainingColumn(),
     ]
@@ -96,6 +98,21 @@ def progress_bar(description: str, total: int | None) -> Iterator[Ticker]:
 
 LOG_LINES = 20
 """Without a terminal (output to a file, CI) a progress bar prints a plain line about every 1/20th of its work."""
+
+
+def _count(task: Task) -> str:
+    """``done/total`` of a task: of its items when it counts them apart from its work, else of its work."""
+    done, total = task.fields.get("items", (task.completed, task.total))
+    return f"{int(done)}/{int(total)}" if total is not None else f"{int(done)}/?"
+
+
+class CountColumn(MofNCompleteColumn):
+    """Rich's done/total column, counting a task's items when they are of unequal size (:meth:`Ticker.start`)."""
+
+    def render(self, task: Task) -> Text:
+        if "items" not in task.fields:
+            return super().render(task)
+        return Text(_count(task), style="progress.download")
 
 
 @dataclass
@@ -108,20 +125,28 @@ class Ticker:
 
     bar: Progress
     task: TaskID
-    _logged: int = 0
-    _resumed: int = 0  # work already done when it started: not timed, so not in the ETA's rate
+    _logged: float = 0
+    _resumed: float = 0  # work already done when it started: not timed, so not in the ETA's rate
 
-    def __call__(self, n: int = 1) -> None:
+    def __call__(self, n: float = 1) -> None:
+        """``n`` more of the work done (with a ``count``: one more item, of cost ``n``)."""
+        fields = self.bar.tasks[self.task].fields
+        if "items" in fields:
+            done, total = fields["items"]
+            self.bar.update(self.task, items=(done + 1, total))
         self.bar.advance(self.task, n)
         if not self.bar.console.is_terminal and not self.bar.console.quiet:
             self._log_line()
 
-    def start(self, total: int, done: int = 0) -> None:
+    def start(self, total: float, done: float = 0, count: int | None = None) -> None:
         """The work's size is known and it begins now, ``done`` of it already there (a resumed simulation).
 
         The clock restarts, so elapsed time and ETA measure this work, not what came before it
-        (planning, simulating a dataset)."""
-        self.bar.reset(self.task, total=total, completed=done, visible=True)
+        (planning, simulating a dataset). ``count``: the work is that many items of unequal cost
+        (runs), ``total`` their summed cost; the bar then shows items done of ``count``, its ETA the
+        cost left at the rate so far, and each call is one item of the cost it is given."""
+        fields = {} if count is None else {"items": (0, count)}
+        self.bar.reset(self.task, total=total, completed=done, visible=True, **fields)
         self._logged = self._resumed = done
 
     def sibling(self, description: str) -> Ticker:
@@ -135,13 +160,12 @@ class Ticker:
         step = max(1, int(task.total) // LOG_LINES)
         if task.completed < task.total and task.completed - self._logged < step:
             return
-        self._logged = int(task.completed)
+        self._logged = task.completed
         elapsed = task.elapsed or 0.0
         timed = task.completed - self._resumed
         eta = elapsed / timed * (task.total - task.completed) if timed else float("nan")
         self.bar.console.print(
-            f"{task.description}: {int(task.completed)}/{int(task.total)}, {elapsed / 60:.1f} min elapsed, "
-            f"ETA {eta / 60:.1f} min",
+            f"{task.description}: {_count(task)}, {elapsed / 60:.1f} min elapsed, ETA {eta / 60:.1f} min",
             markup=False,
             highlight=False,
         )
