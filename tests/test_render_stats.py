@@ -14,7 +14,8 @@ from benchmark.render.stats import (
     chance_f1,
     f1_interval,
     holm,
-    paired_p_value,
+    minimum_detectable_effect,
+    paired_test,
     parse_predictions,
     table_stats,
 )
@@ -37,11 +38,11 @@ def test_weighted_f1_is_scikit_learns():
 
 def test_a_real_difference_is_resolved_and_none_is_not():
     good, bad, same = _rows(0.85, seed=1), _rows(0.3, seed=2), _rows(0.85, seed=1)
-    delta, p, pairs = paired_p_value(bad, good)
-    assert delta < -0.3 and p < 0.01 and pairs == 120
-    assert paired_p_value(same, good)[1] == 1.0
+    test = paired_test(bad, good)
+    assert test.delta < -0.3 and test.p < 0.01 and test.pairs == 120
+    assert paired_test(same, good).p == 1.0
     close = _rows(0.83, seed=5)
-    assert paired_p_value(close, good)[1] > 0.05  # two points of accuracy on 120 episodes: not resolvable
+    assert paired_test(close, good).p > 0.05  # two points of accuracy on 120 episodes: not resolvable
     statistics = table_stats({"good": good, "bad": bad, "close": close}, "good")
     assert statistics["good"].verdict == "reference"
     assert statistics["bad"].verdict == "worse" and statistics["close"].verdict == "not resolved"
@@ -51,7 +52,53 @@ def test_a_real_difference_is_resolved_and_none_is_not():
 def test_pairs_are_matched_by_seed_and_episode():
     good = _rows(0.9, seed=1)
     shuffled = Predictions(good.keys[::-1], good.truth[::-1], good.predicted[::-1], good.n_classes)
-    assert paired_p_value(shuffled, good)[0] == pytest.approx(0.0)
+    assert paired_test(shuffled, good).delta == pytest.approx(0.0)
+
+
+def _replicated(rows: Predictions, times: int) -> Predictions:
+    """``rows`` as if ``times`` as many seeds had predicted alike: the same pairs under new seed numbers."""
+    keys = tuple((seed + 100 * k, episode) for k in range(times) for seed, episode in rows.keys)
+    return Predictions(keys, np.tile(rows.truth, times), np.tile(rows.predicted, times), rows.n_classes)
+
+
+def test_the_mde_shrinks_as_one_over_root_n():
+    good, close = _rows(0.85, seed=1), _rows(0.8, seed=5)
+    one = table_stats({"good": good, "close": close}, "good")["close"].mde
+    four = table_stats({"good": _replicated(good, 4), "close": _replicated(close, 4)}, "good")["close"].mde
+    assert 0.02 < one < 0.3 and four / one == pytest.approx(0.5, rel=0.1)
+    assert minimum_detectable_effect(0.01) == pytest.approx((1.959964 + 0.841621) * 0.01)
+    assert np.isnan(minimum_detectable_effect(0.0))  # identical predictions: no variance to size it from
+
+
+def test_a_difference_beyond_the_mde_is_resolved_and_each_row_is_sized_at_holms_strictest_level():
+    good, bad = _rows(0.85, seed=1), _rows(0.55, seed=2)
+    alone = table_stats({"good": good, "bad": bad}, "good")["bad"]
+    assert abs(alone.delta) > alone.mde and alone.verdict == "worse"
+    same = table_stats({"good": good, "same": _rows(0.85, seed=1)}, "good")["same"]
+    assert same.verdict == "not resolved" and np.isnan(same.mde)
+    assert np.isnan(table_stats({"good": good}, "good")["good"].mde)  # the reference row has none
+    family = table_stats({"good": good, "bad": bad, "other": _rows(0.8, seed=7)}, "good")["bad"]
+    z_two_tests = 2.241403  # z(1 - 0.05 / 2 / 2): Holm's first step with two tests
+    assert family.mde / alone.mde == pytest.approx((z_two_tests + 0.841621) / (1.959964 + 0.841621), rel=1e-5)
+
+
+def test_every_table_says_what_its_unresolved_rows_could_have_resolved():
+    from benchmark.render.tables import Table, TableRow, significance_note, to_csv, to_latex, to_markdown
+    from clue_ai.metrics import MeanStd
+
+    good, close = _rows(0.85, seed=1), _rows(0.83, seed=5)
+    statistics = table_stats({"good": good, "close": close}, "good")
+    rows = [TableRow(label, {"f1": MeanStd(0.5, 0.1, 3)}, {}, 3, 3, statistics[label]) for label in ("good", "close")]
+    table = Table("t", "T", ["f1"], rows)
+    mde = f"{100 * statistics['close'].mde:.1f}"
+    markdown = to_markdown(table)
+    assert "| p (Holm) | MDE | vs reference |" in markdown and f"| {mde} | not resolved (MDE {mde}) |" in markdown
+    assert "| – | – | – | reference |" in markdown
+    assert f"do not tell close (MDE {mde}) apart from good" in significance_note(table)
+    assert f"& {mde} & not resolved (MDE {mde}) \\\\" in to_latex(table)
+    header, reference, tested = to_csv(table).splitlines()
+    assert header.endswith(",p_holm,mde_f1,verdict") and reference.endswith(",,,,,reference")
+    assert tested.endswith(f",{100 * statistics['close'].mde:.4f},not resolved")
 
 
 def test_holm_matches_the_textbook_example():

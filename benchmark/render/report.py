@@ -396,7 +396,9 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
         "the F-score pooled over its seeds' test predictions with a 95 % bootstrap CI, `n` (those predictions) and "
         "a paired test against the spec's reference row on the same splits and seeds (approximate randomisation, "
         "Holm-corrected within the table): `better`/`worse` where the data resolve the difference, `not resolved` "
-        "where they do not. Chance is about 14 % F-score for seven classes. The tests resample test episodes and "
+        "where they do not, with the MDE, the smallest difference in F-score points these pairs resolve with 80 % "
+        "power (`not resolved (MDE 5.1)`: a difference that large would most likely have shown). Chance is about "
+        "14 % F-score for seven classes. The tests resample test episodes and "
         "seeds, not datasets: a difference resolved here is resolved for this dataset draw (its fingerprint below), "
         "and docs/benchmark.md says which of the quick profile's findings a second draw repeated.",
         "",

@@ -13,6 +13,13 @@ What is computed, with scipy.stats (nothing hand-rolled but the weighted F1 itse
   times) of the difference in pooled weighted F1, two-sided. Within a table the p-values are
   Holm-corrected (step-down; controls the family-wise error at 5 %). A difference is *resolved*
   when its corrected p < 0.05; otherwise the data do not tell the rows apart.
+* **MDE** beside each paired test — the smallest true difference in pooled F1 that these pairs
+  resolve with 80 % power: ``(z(1 − α′/2) + z(0.8)) · SE`` (normal approximation), SE being the
+  standard deviation of the test's own permutation distribution (the difference's standard error
+  under no difference, from the pairs' disagreements), and α′ = 0.05 / m for a table of m tests —
+  the level Holm's first step tests at. Holm rejects whatever that Bonferroni level rejects, so a
+  difference of the MDE is resolved with at least 80 % power whatever the other rows; a row that
+  predicts every pair as the reference does has no variance to size it from (no MDE).
 """
 
 from __future__ import annotations
@@ -20,12 +27,13 @@ from __future__ import annotations
 import csv
 import io
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import stats
 
 ALPHA = 0.05
+POWER = 0.8  # of the minimum detectable effect
 BOOTSTRAP_RESAMPLES = 2000
 PERMUTATION_RESAMPLES = 5000
 SEED = 0
@@ -111,14 +119,24 @@ def f1_interval(predictions: Predictions) -> tuple[float, float, float]:
     return point, float(low), float(high)
 
 
-def paired_p_value(row: Predictions, reference: Predictions) -> tuple[float, float, int]:
-    """(F1 difference row − reference, two-sided p, pairs) over the (seed, episode) pairs both predicted."""
+@dataclass(frozen=True)
+class PairedTest:
+    """A row against the reference over the (seed, episode) pairs both predicted."""
+
+    delta: float  # pooled F1 row − reference
+    p: float  # two-sided
+    pairs: int
+    se: float  # the difference's standard error under no difference (its permutation distribution's SD)
+
+
+def paired_test(row: Predictions, reference: Predictions) -> PairedTest:
+    """The approximate-randomisation test of the F1 difference row − reference (see the module docstring)."""
     truth, ours, theirs = row.aligned(reference)
     if len(truth) == 0:
-        return float("nan"), float("nan"), 0
+        return PairedTest(float("nan"), float("nan"), 0, float("nan"))
     difference = weighted_f1(truth, ours, row.n_classes) - weighted_f1(truth, theirs, row.n_classes)
     if np.array_equal(ours, theirs):
-        return difference, 1.0, len(truth)
+        return PairedTest(difference, 1.0, len(truth), 0.0)
 
     def statistic(a: np.ndarray, b: np.ndarray) -> float:
         return weighted_f1(truth, a, row.n_classes) - weighted_f1(truth, b, row.n_classes)
@@ -132,7 +150,15 @@ def paired_p_value(row: Predictions, reference: Predictions) -> tuple[float, flo
         alternative="two-sided",
         rng=np.random.default_rng(SEED),
     )
-    return difference, float(result.pvalue), len(truth)
+    return PairedTest(difference, float(result.pvalue), len(truth), float(np.std(result.null_distribution, ddof=1)))
+
+
+def minimum_detectable_effect(se: float, alpha: float = ALPHA, power: float = POWER) -> float:
+    """The smallest true difference a two-sided test at ``alpha`` resolves with probability ``power`` when the
+    difference's standard error is ``se``: ``(z(1 − alpha/2) + z(power)) · se``; NaN without variance."""
+    if not se > 0:
+        return float("nan")
+    return float((stats.norm.ppf(1 - alpha / 2) + stats.norm.ppf(power)) * se)
 
 
 def holm(p_values: Sequence[float]) -> list[float]:
@@ -158,6 +184,7 @@ class RowStats:
     delta: float = float("nan")  # F1 row − reference (pooled, 0..1)
     p: float = float("nan")
     p_holm: float = float("nan")
+    mde: float = float("nan")  # the smallest F1 difference these pairs resolve (0..1; module docstring)
 
     @property
     def verdict(self) -> str:
@@ -173,17 +200,17 @@ class RowStats:
 def table_stats(rows: Mapping[str, Predictions], reference: str | None) -> dict[str, RowStats]:
     """Every row's statistics; the paired tests against ``reference`` are Holm-corrected together."""
     out: dict[str, RowStats] = {}
-    tests: dict[str, tuple[float, float]] = {}
+    tests: dict[str, PairedTest] = {}
     for label, predictions in rows.items():
         if len(predictions) == 0:
             continue
         f1, low, high = f1_interval(predictions)
         out[label] = RowStats(len(predictions), f1, low, high, is_reference=label == reference)
         if reference in rows and label != reference and len(rows[reference]):
-            delta, p, _ = paired_p_value(predictions, rows[reference])
-            tests[label] = (delta, p)
-    adjusted = dict(zip(tests, holm([p for _, p in tests.values()]), strict=True))
-    for label, (delta, p) in tests.items():
-        base = out[label]
-        out[label] = RowStats(base.n, base.f1, base.ci_low, base.ci_high, False, delta, p, adjusted[label])
+            tests[label] = paired_test(predictions, rows[reference])
+    adjusted = dict(zip(tests, holm([t.p for t in tests.values()]), strict=True))
+    family_alpha = ALPHA / max(1, sum(not np.isnan(t.p) for t in tests.values()))  # Holm's first, strictest step
+    for label, test in tests.items():
+        mde = minimum_detectable_effect(test.se, family_alpha)
+        out[label] = replace(out[label], delta=test.delta, p=test.p, p_holm=adjusted[label], mde=mde)
     return out
