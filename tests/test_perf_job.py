@@ -105,3 +105,39 @@ def test_a_partial_perf_run_refuses_to_drop_what_an_earlier_run_measured(tmp_pat
     assert stopped.value.code == 2
     assert "holds the sections ['extraction'] of an earlier run" in capsys.readouterr().err
     assert (tmp_path / "perf.json").read_text() == '{"backbones": [], "job": {"runs": 0}}'
+
+
+def test_without_bf16_units_only_fp32_is_measured_and_the_report_says_what_was_not(tmp_path, monkeypatch, capsys):
+    from benchmark.perf import limits, model, native
+    from clue_ai.features import backbones
+
+    monkeypatch.setattr(backbones, "cpu_bf16_units", lambda: ())  # the AVX2 kind: torch would emulate bf16
+    asked = []
+    monkeypatch.setattr(limits, "gemm_gflops", lambda precision="fp32", **_: asked.append(precision) or 100.0)
+    monkeypatch.setattr(limits, "stream_gb_per_s", lambda **_: 10.0)
+    monkeypatch.chdir(tmp_path)  # no ./mlflow.db: the job section says so without opening a store
+    results = model.main(["--sections", "job,f1", "--out", str(tmp_path / "perf")])
+    assert set(asked) == {"fp32"} and "f1" not in results and results["auto_precision"] == "fp32"
+    assert results["skipped"] == [native.SKIPPED_WITHOUT_BF16["limits"], native.SKIPPED_WITHOUT_BF16["f1"]]
+    report = (tmp_path / "perf" / "perf.md").read_text()
+    assert "| GEMM bf16 (4096², torch.matmul) | — | — |" in report and "**Not measured on this CPU**: " in report
+    assert "skipping the bf16 GEMM limit" in capsys.readouterr().err  # progress, as it goes
+    assert native.extraction_rows("compiled") == (["fp32", "fp32_compiled"], "fp32_compiled")
+    assert native.extraction_rows("eager") == (["fp32"], "fp32")
+
+
+def test_with_bf16_units_the_bf16_rows_are_measured_and_the_targets_read_on_auto_s_row(monkeypatch):
+    from benchmark.perf import model, native
+    from clue_ai.features import backbones
+
+    monkeypatch.setattr(backbones, "cpu_bf16_units", lambda: ("amx_bf16",))
+    assert native.extraction_rows("compiled") == (["fp32", "bf16", "bf16_compiled"], "bf16_compiled")
+    assert native.skipped(list(model.SECTIONS)) == []
+    rate = {"frames_per_s": 30.0, "gflop_per_s": 900.0, "gemm_gflop_per_s": 1000.0, "fraction_of_gemm": 0.9}
+    row = {"backbone": "vgg16", "batch": 16, "frames": 32, "default": "fp32_compiled", "fp32": rate}
+    row["fp32_compiled"] = {**rate, "speedup": 1.0, "relative_error": 0.0}
+    results = {"backbones": [row], "load_start": "0.5 0.5 0.5", "load_end": "1.0 1.0 1.0"}
+    results["limits"] = {"gemm_fp32_gflop_per_s": 1000.0, "stream_gb_per_s": 10.0}
+    results["targets_met"] = model.verdicts(results)
+    lines = "\n".join(model.target_lines(results))
+    assert "| VGG16 fp32 extraction (compiled) ≥ 80 % of the fp32 GEMM rate | 90% | yes |" in lines

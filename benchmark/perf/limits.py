@@ -7,7 +7,7 @@ Every other figure of the perf report is a fraction of one of these, measured in
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -40,9 +40,8 @@ def stream_gb_per_s(megabytes: int = 200, repeats: int = 5) -> float:
     return 3 * 4 * n / best_time(lambda: torch.add(a, b, out=c), repeats) / 1e9
 
 
-def limits() -> dict[str, float]:
-    return {
-        "gemm_fp32_gflop_per_s": gemm_gflops("fp32"),
-        "gemm_bf16_gflop_per_s": gemm_gflops("bf16"),
-        "stream_gb_per_s": stream_gb_per_s(),
-    }
+def limits(precisions: Sequence[str] = ("fp32", "bf16")) -> dict[str, float]:
+    """The GEMM rate of each of ``precisions`` (those the CPU runs natively: an emulated one only wastes
+    minutes) and the streaming bandwidth."""
+    rates = {f"gemm_{precision}_gflop_per_s": gemm_gflops(precision) for precision in precisions}
+    return {**rates, "stream_gb_per_s": stream_gb_per_s()}

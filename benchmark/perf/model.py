@@ -2,12 +2,15 @@
 
 Limits (:mod:`benchmark.perf.limits`): the fp32 and bf16 GEMM rates (``torch.matmul``, 4096²) and the
 streaming memory bandwidth (``c = a + b`` over 3 × 200 MB). Each figure is given as a fraction of
-its own limit, the limits measured again right before it (the machine is shared):
+its own limit, the limits measured again right before it (the machine is shared). Only what the CPU
+runs natively is measured: without bf16 units every bf16 figure is skipped, and the report lists
+them (:mod:`benchmark.perf.native`). A line on stderr says what is being measured, as it starts.
 
 * **extraction**: trunk throughput (frames/s, GFLOP/s at torchvision's published FLOPs × 2) in fp32
-  and in bf16 autocast, channels-last, eager, and in bf16 through the compiled trunk (what
-  ``trunk: auto`` runs where a C++ compiler is), vs the GEMM rate of the same precision; the
-  features' relative error vs fp32 on the same frames; the targets are read on the default row;
+  and (with bf16 units) in bf16 autocast, channels-last, eager, and in ``precision: auto``'s precision
+  through the compiled trunk (what ``trunk: auto`` runs where a C++ compiler is), vs the GEMM rate of
+  the same precision; the features' relative error vs fp32 on the same frames; the targets are read
+  on the default row (what ``auto`` runs);
 * **training step** of the VGG16-LSTM at the paper's shapes vs its roofline: FLOPs (counted by
   ``torch.utils.flop_counter`` over one real forward + backward) at the fp32 GEMM rate, plus the
   bytes moved at the measured bandwidth (parameters: 4 B read forward + 4 B gradient written +
@@ -17,11 +20,11 @@ its own limit, the limits measured again right before it (the machine is shared)
   (:data:`ALLOCATOR_ENV`, as ``nox -s demo``/``reproduce`` run it; otherwise every 200 MB gradient
   is a fresh mmap that page-faults each step) and with a ``torch.profiler`` summary of one epoch;
   the same step with the LSTM's input projection in bf16 (``ClueAINet(projection="bf16")``; fp32
-  master weights and Adam state) is timed beside it;
+  master weights and Adam state) is timed beside it where the CPU has bf16 units;
 * **store**: backbone passes vs unique entries over a repeated fit, ``identify`` cold and warm, and
   the read cost of a checksummed entry vs a bare ``.npy``;
 * **F1 fp32 vs bf16**: one quick CLUE-AI configuration fitted with both precisions on the same
-  seeds and splits of a small simulated dataset;
+  seeds and splits of a small simulated dataset (with bf16 units only);
 * **whole job**: a ``reproduce`` phase by phase from its MLflow records (:mod:`benchmark.perf.job`).
 
 Random backbone weights are used for speed figures: speed does not depend on the values. Writes
@@ -46,6 +49,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from benchmark.perf.limits import best_time, gemm_gflops, limits, stream_gb_per_s
+from benchmark.perf.native import auto_precision, bf16_units, extraction_rows, native_precisions, skipped
 from clue_ai.cluenet import ClueAI, ClueAINet
 from clue_ai.cluenet.training import ModelInputs, TrainConfig, seeded, train
 from clue_ai.data.episode import Episode
@@ -55,9 +59,7 @@ from clue_ai.features import (
     FeatureStore,
     build_trunk,
     compile_trunk,
-    cpu_bf16_units,
     read_entry,
-    resolve_precision,
     resolve_trunk_mode,
     resolve_weights,
     write_entry,
@@ -80,35 +82,51 @@ def sections_it_would_drop(out: Path, sections: list[str]) -> list[str]:
     return [name for name, key in SECTION_RESULTS.items() if key in earlier and name not in sections]
 
 
-TARGETS = {"vgg16_bf16_fraction": 0.80, "vgg16_bf16_frames_per_s": 25.0, "step_over_roofline": 1.5}
+TARGETS = {"vgg16_extraction_fraction": 0.80, "vgg16_extraction_frames_per_s": 25.0, "step_over_roofline": 1.5}
+"""Issue 16's targets; the extraction ones are read on the row ``precision: auto`` runs (bf16 with bf16 units)."""
 
 
-EXTRACTION_MODES = {"fp32": ("fp32", "eager"), "bf16": ("bf16", "eager"), "bf16_compiled": ("bf16", "compiled")}
-"""What the extraction table times: (precision, trunk mode) per row."""
+EXTRACTION_MODES = {
+    "fp32": ("fp32", "eager"),
+    "bf16": ("bf16", "eager"),
+    "fp32_compiled": ("fp32", "compiled"),
+    "bf16_compiled": ("bf16", "compiled"),
+}
+"""What the extraction table can time: (precision, trunk mode) per row (:func:`benchmark.perf.native.extraction_rows`
+picks those this CPU runs natively)."""
+
+
+STARTED = time.perf_counter()
+
+
+def say(message: str) -> None:
+    """Progress on stderr, at once, with the time so far: a perf run takes minutes and its report comes at the end."""
+    print(f"perf [{time.perf_counter() - STARTED:4.0f} s]: {message}", file=sys.stderr, flush=True)
 
 
 def backbone_throughput(name: str, frames: int, batch: int) -> dict[str, Any]:
-    """Frames/s of the channels-last trunk in fp32, bf16 autocast and bf16 compiled, each beside its GEMM rate.
+    """Frames/s of the channels-last trunk in each native precision, eager, and compiled in ``auto``'s precision,
+    each beside its GEMM rate.
 
-    The compiled row (and the targets' row, ``default``: what ``trunk: auto`` runs here) is there when
-    a C++ compiler is; its compilation time is reported apart, the timing is of the compiled code.
+    The compiled row (then the targets' row, ``default``: what ``precision: auto`` and ``trunk: auto`` run
+    here) is there when a C++ compiler is; its compilation time is reported apart, the timing is of the
+    compiled code.
     """
     spec = BackboneSpec(name=name, pretrained="random")
     trunk = build_trunk(resolve_weights(spec)).to(memory_format=torch.channels_last)
     x = torch.randn(batch, 3, 224, 224).contiguous(memory_format=torch.channels_last)
     batches = max(1, frames // batch)
-    default_mode = resolve_trunk_mode("auto", "cpu")
-    result: dict[str, Any] = {"backbone": name, "batch": batch, "frames": batches * batch}
-    result["default"] = "bf16_compiled" if default_mode == "compiled" else "bf16"
+    rows, default = extraction_rows(resolve_trunk_mode("auto", "cpu"))
+    result: dict[str, Any] = {"backbone": name, "batch": batch, "frames": batches * batch, "default": default}
     outputs = {}
-    for row, (precision, mode) in EXTRACTION_MODES.items():
-        if mode == "compiled" and default_mode != "compiled":
-            continue
+    for row in rows:
+        precision, mode = EXTRACTION_MODES[row]
+        say(f"extraction: {name}, {precision} {mode}")
         forward = trunk
         if mode == "compiled":
             started = time.perf_counter()
             forward = compile_trunk(trunk)
-            with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16):
+            with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=precision == "bf16"):
                 forward(x)
             result["compile_seconds"] = time.perf_counter() - started
 
@@ -169,7 +187,8 @@ def synthetic_episodes(n: int, frames: int, classes: list[str], seed: int = 0) -
 
 
 def training_step(episodes: int, frames: int, epochs: int, batch: int = 16) -> dict[str, Any]:
-    """Seconds per optimiser step of the full VGG16-LSTM (fp32 and bf16 autocast) beside its roofline."""
+    """Seconds per optimiser step of the full VGG16-LSTM beside its roofline, fp32 and (with bf16 units) with the
+    LSTM's input projection under bf16 autocast."""
     from torch.profiler import profile
 
     batch = min(batch, episodes)
@@ -195,7 +214,7 @@ def training_step(episodes: int, frames: int, epochs: int, batch: int = 16) -> d
         flops = counter.get_total_flops()
         parameters = sum(p.numel() for p in net.parameters())
         measured = {}
-        for precision in ("fp32", "bf16"):
+        for precision in native_precisions():
             net.visual.recurrent.projection = precision
             gemm, bandwidth = gemm_gflops(precision), stream_gb_per_s()
             measured[precision] = {
@@ -218,7 +237,7 @@ def training_step(episodes: int, frames: int, epochs: int, batch: int = 16) -> d
         "memory_s": (parameter_bytes + frames_bytes) / 1e9 / fp32["stream_gb_per_s"],
     }
     roofline["seconds"] = roofline["compute_s"] + roofline["memory_s"]
-    return {
+    result = {
         "episodes": episodes,
         "frames": frames,
         "batch": batch,
@@ -226,9 +245,11 @@ def training_step(episodes: int, frames: int, epochs: int, batch: int = 16) -> d
         "parameters": parameters,
         "roofline": roofline,
         "fp32": {**fp32, "over_roofline": fp32["seconds_per_step"] / roofline["seconds"]},
-        "bf16_projection": measured["bf16"],
         "profile_fp32": table,
     }
+    if "bf16" in measured:
+        result["bf16_projection"] = measured["bf16"]
+    return result
 
 
 def in_child(call: str, env: dict[str, str]) -> dict[str, Any]:
@@ -342,14 +363,17 @@ def markdown(results: dict[str, Any]) -> str:
         "",
         "| limit | at the start | at the end |",
         "| --- | --- | --- |",
-        f"| GEMM fp32 (4096², torch.matmul) | {lim['gemm_fp32_gflop_per_s']:.0f} GFLOP/s | "
-        f"{results['limits_end']['gemm_fp32_gflop_per_s']:.0f} GFLOP/s |",
-        f"| GEMM bf16 (4096², torch.matmul) | {lim['gemm_bf16_gflop_per_s']:.0f} GFLOP/s | "
-        f"{results['limits_end']['gemm_bf16_gflop_per_s']:.0f} GFLOP/s |",
+    ]
+    for precision in ("fp32", "bf16"):
+        key = f"gemm_{precision}_gflop_per_s"
+        cells = [f"{lim[key]:.0f} GFLOP/s", f"{results['limits_end'][key]:.0f} GFLOP/s"] if key in lim else ["—"] * 2
+        lines.append(f"| GEMM {precision} (4096², torch.matmul) | {cells[0]} | {cells[1]} |")
+    lines += [
         f"| streaming add (3 × 200 MB) | {lim['stream_gb_per_s']:.1f} GB/s | "
         f"{results['limits_end']['stream_gb_per_s']:.1f} GB/s |",
         "",
     ]
+    lines += skipped_lines(results)
     if "backbones" in results:
         lines += [
             "## Backbone extraction (trunk, channels-last, random weights, 224×224)",
@@ -387,7 +411,7 @@ def markdown(results: dict[str, Any]) -> str:
                 lines += ["```", row["profile_default"].rstrip(), "```", ""]
     if "training" in results:
         t = results["training"]
-        roof, fp32, bf16 = t["roofline"], t["fp32"], t["bf16_projection"]
+        roof, fp32, bf16 = t["roofline"], t["fp32"], t.get("bf16_projection")
         lines += [
             "## VGG16-LSTM training step vs its roofline",
             "",
@@ -407,11 +431,14 @@ def markdown(results: dict[str, Any]) -> str:
             f"| **roofline** | | | **{roof['seconds']:.3f}** |",
             f"| measured step, fp32 | | | **{fp32['seconds_per_step']:.3f}** = "
             f"**{fp32['over_roofline']:.2f}× the roofline** |",
-            f"| measured step, LSTM input projection in bf16 (fp32 master weights, fused Adam) | | | "
-            f"{bf16['seconds_per_step']:.3f} ({fp32['seconds_per_step'] / bf16['seconds_per_step']:.2f}× "
-            "fp32's speed) |",
-            "",
         ]
+        if bf16 is not None:
+            lines.append(
+                f"| measured step, LSTM input projection in bf16 (fp32 master weights, fused Adam) | | | "
+                f"{bf16['seconds_per_step']:.3f} ({fp32['seconds_per_step'] / bf16['seconds_per_step']:.2f}× "
+                "fp32's speed) |"
+            )
+        lines.append("")
         if "training_default_allocator" in results:
             d = results["training_default_allocator"]["fp32"]
             lines += [
@@ -474,12 +501,11 @@ def target_lines(results: dict[str, Any]) -> list[str]:
     vgg = next((row for row in results.get("backbones", []) if row["backbone"] == "vgg16"), None)
     rows = []
     if vgg is not None:
-        bf16 = vgg[vgg["default"]]
-        trunk = EXTRACTION_MODES[vgg["default"]][1]
-        rows.append(
-            (f"VGG16 bf16 extraction ({trunk}) ≥ 80 % of the bf16 GEMM rate", f"{bf16['fraction_of_gemm']:.0%}")
-        )
-        rows.append((f"VGG16 bf16 extraction ({trunk}) ≥ 25 frames/s", f"{bf16['frames_per_s']:.1f} frames/s"))
+        default = vgg[vgg["default"]]
+        precision, trunk = EXTRACTION_MODES[vgg["default"]]
+        name = f"VGG16 {precision} extraction ({trunk})"
+        rows.append((f"{name} ≥ 80 % of the {precision} GEMM rate", f"{default['fraction_of_gemm']:.0%}"))
+        rows.append((f"{name} ≥ 25 frames/s", f"{default['frames_per_s']:.1f} frames/s"))
     if "training" in results:
         rows.append(("training step ≤ 1.5× its roofline", f"{results['training']['fp32']['over_roofline']:.2f}×"))
     lines = ["## Targets", "", "| target | this run | met |", "| --- | --- | --- |"]
@@ -507,14 +533,27 @@ def target_lines(results: dict[str, Any]) -> list[str]:
     return lines
 
 
+def skipped_lines(results: dict[str, Any]) -> list[str]:
+    """Under the limits: what this run did not measure because the CPU would have emulated it."""
+    if not results.get("skipped"):
+        return []
+    return [
+        "**Not measured on this CPU**: " + "; ".join(results["skipped"]) + ". It has no bf16 units (AMX, AVX512-BF16): "
+        "torch emulates bf16 here, many times slower than fp32 (one 4096² bf16 product did not finish in 10 minutes "
+        "on such a CPU), and `precision: auto` extracts in fp32, so no run of the suite computes in bf16 here; the "
+        "targets are read on the fp32 row.",
+        "",
+    ]
+
+
 def verdicts(results: dict[str, Any]) -> dict[str, bool]:
     """Whether each of issue 16's targets was met in this run."""
     out: dict[str, bool] = {}
     vgg = next((row for row in results.get("backbones", []) if row["backbone"] == "vgg16"), None)
     if vgg is not None:
         default = vgg[vgg["default"]]
-        out["vgg16_bf16_fraction"] = default["fraction_of_gemm"] >= TARGETS["vgg16_bf16_fraction"]
-        out["vgg16_bf16_frames_per_s"] = default["frames_per_s"] >= TARGETS["vgg16_bf16_frames_per_s"]
+        out["vgg16_extraction_fraction"] = default["fraction_of_gemm"] >= TARGETS["vgg16_extraction_fraction"]
+        out["vgg16_extraction_frames_per_s"] = default["frames_per_s"] >= TARGETS["vgg16_extraction_frames_per_s"]
     if "training" in results:
         out["step_over_roofline"] = results["training"]["fp32"]["over_roofline"] <= TARGETS["step_over_roofline"]
     return out
@@ -554,26 +593,36 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             f"{args.out / 'perf.json'} holds the sections {dropped} of an earlier run, which this run would drop: "
             "measure them too (--sections) or write elsewhere (--out DIR)"
         )
+    precisions = native_precisions()
     results: dict[str, Any] = {
         "machine": platform.processor() or platform.machine(),
         "threads": torch.get_num_threads(),
         "torch": torch.__version__,
-        "cpu_bf16_units": list(cpu_bf16_units()),
-        "auto_precision": resolve_precision("auto", "cpu"),
+        "cpu_bf16_units": list(bf16_units()),
+        "auto_precision": auto_precision(),
+        "skipped": skipped(sections),
         "load_start": load(),
-        "limits": limits(),
     }
+    for text in results["skipped"]:
+        say(f"skipping {text}: no bf16 units, torch would emulate bf16")
+    say(f"limits: GEMM {', '.join(precisions)}, bandwidth")
+    results["limits"] = limits(precisions)
     if "extraction" in sections:
         results["backbones"] = [backbone_throughput(b, args.frames, args.batch) for b in args.backbones.split(",")]
     if "training" in sections:
+        say("training step, glibc mmap off (child interpreter)")
         call = f"training_step({args.train_episodes}, {args.train_frames}, {args.train_epochs})"
         results["training"] = in_child(call, ALLOCATOR_ENV)
+        say("training step, default allocator")
         results["training_default_allocator"] = training_step(args.train_episodes, args.train_frames, args.train_epochs)
     if "store" in sections:
+        say(f"store and identify ({args.store_backbone})")
         results["store"] = store_and_identify(args.store_episodes, 4, args.store_backbone)
-    if "f1" in sections:
+    if "f1" in sections and "bf16" in precisions:
+        say(f"F1 with fp32 and bf16 features ({args.f1_backbone}, {args.f1_seeds} seeds)")
         results["f1"] = f1_by_precision(args.f1_dataset, args.f1_per_class, args.f1_seeds, args.f1_backbone)
     if "job" in sections:
+        say("whole job from the MLflow records")
         from benchmark.perf.job import job_phases
         from benchmark.tracking import DEFAULT_DB, resolve_tracking_uri
 
@@ -583,7 +632,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             results["job"] = {"tracking_uri": uri, "profile": args.profile, "runs": 0, "note": note}
         else:
             results["job"] = job_phases(uri, args.profile, args.dataset)
-    results["limits_end"] = limits()
+    say("limits again")
+    results["limits_end"] = limits(precisions)
     results["load_end"] = load()
     results["targets_met"] = verdicts(results)
     args.out.mkdir(parents=True, exist_ok=True)
