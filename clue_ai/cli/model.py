@@ -203,7 +203,7 @@ def train_command(
     default=0.0,
     show_default=True,
     type=click.FloatRange(0, 1),
-    help="Pixel-dropout probability applied to the test frames (seeded by the model's seed, as in the benchmark).",
+    help="Pixel-dropout probability applied to the test frames (the benchmark's corrupted recording at that level).",
 )
 @click.option(
     "--class-map",
