@@ -43,7 +43,8 @@ def run_work(runs: Sequence[RunConfig]) -> dict[str, float]:
             if run.seed not in seeds:
                 cost += NOISY_LEVEL_WORK * (1.0 - tested) ** len(seeds)
                 seeds.add(run.seed)
-        work.setdefault(run.config_hash, cost)  # a config planned twice (copied by a later spec): its first cost
+        # in 64ths of a run: binary fractions add up exactly, so the bar ends at its total in any order of finishing
+        work.setdefault(run.config_hash, round(cost * 64) / 64)  # planned twice (a later spec copies it): the first
     return work
 
 
