@@ -14,6 +14,7 @@ import yaml
 
 from benchmark.plan import expand
 from benchmark.spec import load_profile, load_spec
+from clue_ai.preprocess import NOISE_SEED
 
 CLASSES = ["SAFE", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA"]
 QUICK = {
@@ -80,12 +81,14 @@ PINNED = {  # (spec, variant, seed): (config_hash, variant_hash), computed befor
     ("comparative", "CLUE-AI w/ LSTM", 0): ("b3d877f8862500d8", "da5ee77dca731314"),
     ("comparative", "CLUE-AI w/ LSTM", 1): ("f0f781da22499c93", "da5ee77dca731314"),
     ("comparative", "CLUE-AI w/ LSTM", 2): ("393c26b22f1f6b4c", "da5ee77dca731314"),
-    ("noise", "CLUE-AI", 0): ("80ae2c2c8177b561", "c807495f5e8b3239"),
-    ("noise", "CLUE-AI", 1): ("8a72f9b98ad9f0e8", "c807495f5e8b3239"),
-    ("noise", "CLUE-AI", 2): ("5978ad109442e156", "c807495f5e8b3239"),
-    ("noise", "v + att", 0): ("b9c091423db0862d", "61611100e5e41487"),
-    ("noise", "v + att", 1): ("fcd13ef84139955f", "61611100e5e41487"),
-    ("noise", "v + att", 2): ("d912200c7b78c7ad", "61611100e5e41487"),
+    # the noise runs moved once, on purpose (issue 23): their corrupted recording is now one per (episode, frame,
+    # p) for every seed, and its seed (noise_seed) is in their hash; the other runs kept theirs
+    ("noise", "CLUE-AI", 0): ("ef7d973c9c8e4ded", "cbf0ce6b14e941d7"),
+    ("noise", "CLUE-AI", 1): ("c558c67cdabbff00", "cbf0ce6b14e941d7"),
+    ("noise", "CLUE-AI", 2): ("bcb002ebce85c12d", "cbf0ce6b14e941d7"),
+    ("noise", "v + att", 0): ("b2163ee75cca661e", "caabd3542cbe53bc"),
+    ("noise", "v + att", 1): ("bfba3d10b54ef55e", "caabd3542cbe53bc"),
+    ("noise", "v + att", 2): ("1559f6edc7625aed", "caabd3542cbe53bc"),
     ("cross", "HMM", 0): ("93fac42dcb06ffc5", "bac63cb19b8e70d7"),
     ("cross", "HMM", 1): ("ca7eb3d53ddd82ed", "bac63cb19b8e70d7"),
     ("cross", "HMM", 2): ("3bd5acae64df7eb8", "bac63cb19b8e70d7"),
@@ -109,5 +112,7 @@ def _runs(tmp_path: Path, spec: dict) -> list:
 
 @pytest.mark.parametrize("spec", [COMPARATIVE, NOISE, CROSS], ids=lambda spec: spec["name"])
 def test_planned_runs_keep_their_hashes(tmp_path, spec):
-    found = {(spec["name"], r.variant, r.seed): (r.config_hash, r.variant_hash) for r in _runs(tmp_path, spec)}
+    runs = _runs(tmp_path, spec)
+    found = {(spec["name"], r.variant, r.seed): (r.config_hash, r.variant_hash) for r in runs}
     assert found == {key: value for key, value in PINNED.items() if key[0] == spec["name"]}
+    assert {r.noise_seed for r in runs} == ({NOISE_SEED} if spec is NOISE else {None})
