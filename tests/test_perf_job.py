@@ -126,7 +126,7 @@ def test_without_bf16_units_only_fp32_is_measured_and_the_report_says_what_was_n
     assert native.extraction_rows("eager") == (["fp32"], "fp32")
 
 
-def test_with_bf16_units_the_bf16_rows_are_measured_and_the_targets_read_on_auto_s_row(monkeypatch):
+def test_the_bf16_rows_are_measured_with_bf16_units_and_the_targets_read_on_auto_s_row(monkeypatch):
     from benchmark.perf import model, native
     from clue_ai.features import backbones
 
@@ -136,8 +136,10 @@ def test_with_bf16_units_the_bf16_rows_are_measured_and_the_targets_read_on_auto
     rate = {"frames_per_s": 30.0, "gflop_per_s": 900.0, "gemm_gflop_per_s": 1000.0, "fraction_of_gemm": 0.9}
     row = {"backbone": "vgg16", "batch": 16, "frames": 32, "default": "fp32_compiled", "fp32": rate}
     row["fp32_compiled"] = {**rate, "speedup": 1.0, "relative_error": 0.0}
-    results = {"backbones": [row], "load_start": "0.5 0.5 0.5", "load_end": "1.0 1.0 1.0"}
-    results["limits"] = {"gemm_fp32_gflop_per_s": 1000.0, "stream_gb_per_s": 10.0}
-    results["targets_met"] = model.verdicts(results)
-    lines = "\n".join(model.target_lines(results))
-    assert "| VGG16 fp32 extraction (compiled) ≥ 80 % of the fp32 GEMM rate | 90% | yes |" in lines
+    results = {"backbones": [row], "load_start": "0.5 0.5 0.5", "load_end": "1.0 1.0 1.0", "skipped": ["x"]}
+    results |= {"machine": "x86_64", "threads": 2, "torch": "2", "cpu_bf16_units": [], "auto_precision": "fp32"}
+    results["limits"] = results["limits_end"] = {"gemm_fp32_gflop_per_s": 1000.0, "stream_gb_per_s": 10.0}
+    results["targets_met"] = model.verdicts(results)  # as on the AVX2 kind, where auto's row is fp32 compiled
+    report = model.markdown(results)
+    assert "| VGG16 fp32 extraction (compiled) ≥ 80 % of the fp32 GEMM rate | 90% | yes |" in report
+    assert "| vgg16 | 16 | fp32 | **compiled** (default) | 30.0 |" in report
