@@ -29,7 +29,7 @@ quick:
     the one it memorises first. The backbones run eagerly (trunk: eager): compiling a trunk costs
     15–30 s per worker and backbone, more than it saves on this profile's few thousand frames. The
     noise sweep tests every other level of the paper's (p = 0, 0.2, …, 0.8): each noisy level
-    re-extracts every test frame.
+    extracts every test frame once, one corrupted recording shared by every seed and method.
   seeds: 3
   test_size: 0.5
   test_noise: [0.0, 0.2, 0.4, 0.6, 0.8]
