@@ -33,7 +33,7 @@ from benchmark.threads import apply_threads
 from benchmark.tracking import RunStore, flatten
 from clue_ai.features import open_store
 from clue_ai.features.backbones import count_as_warned
-from clue_ai.methods import Method, make_method
+from clue_ai.methods import Method, make_method, method_errors
 from clue_ai.pipeline import ClassMap, Evaluation, Pipeline, RunResult
 from clue_ai.preprocess import PreprocessConfig
 
@@ -111,7 +111,8 @@ def fit_and_score(run: RunConfig, env: RunEnv) -> tuple[dict[str, float], dict[s
     pipeline = Pipeline(dataset, store, env.device, PreprocessConfig(**run.preprocess), logger=log)
     method = make_method(run.method, run.params)
     class_map = ClassMap(run.class_map) if run.class_map else None
-    result = pipeline.run(method, run.seed, run.test_size, run.test_noise, test_dataset, class_map)
+    with method_errors(method):  # a failure in a plugin's code is one line naming the method, its file and line
+        result = pipeline.run(method, run.seed, run.test_size, run.test_noise, test_dataset, class_map)
     metrics = run_metrics(result, method.epochs)
     metrics["store_frames_extracted"] = store.stats.frames_extracted
     metrics["store_cache_hits"] = store.stats.cache_hits
@@ -123,7 +124,8 @@ def fit_and_score(run: RunConfig, env: RunEnv) -> tuple[dict[str, float], dict[s
     }
     if run.explain_class is not None:
         test = pipeline.load(result.test_ids, test_dataset or dataset)
-        artifacts.update(explanation_artifacts(method, pipeline, test, run.explain_class, run.seed))
+        with method_errors(method):
+            artifacts.update(explanation_artifacts(method, pipeline, test, run.explain_class, run.seed))
     provenance = method.provenance
     tags = {"weights_provenance": json.dumps(provenance, sort_keys=True) if provenance else "none"}
     return metrics, artifacts, tags

@@ -58,3 +58,15 @@ class MethodError(ClueAIError):
     def __init__(self, method: str, error: BaseException, file: str, line: int | None, function: str):
         self.method, self.error, self.file, self.line, self.function = method, error, file, line, function
         super().__init__(f"method {method!r} failed at {file}:{line} (in {function}): {type(error).__name__}: {error}")
+
+    def __reduce__(self) -> tuple:
+        """Pickled by its parts, the original error as its type's name and message: a benchmark worker's error
+        crosses the process pool whole even when the plugin's own exception cannot be pickled."""
+        error = (type(self.error).__name__, str(self.error))
+        return (_located, (self.method, error, self.file, self.line, self.function))
+
+
+def _located(method: str, error: tuple[str, str], file: str, line: int | None, function: str) -> MethodError:
+    """A :class:`MethodError` rebuilt from its pickled parts (the original error stands in by name and message)."""
+    name, message = error
+    return MethodError(method, type(name, (Exception,), {})(message), file, line, function)

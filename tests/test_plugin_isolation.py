@@ -159,3 +159,30 @@ def test_method_errors_locates_the_plugins_exception_and_lets_kept_and_suite_err
         method.fit(train, ctx)
     with pytest.raises(ConfigError, match="bad value"), method_errors(method):
         raise ConfigError("bad value")  # the suite's own errors already say what is wrong
+
+
+def test_bench_run_names_the_method_file_and_line_of_a_failing_plugin(site, scenes, tmp_path):
+    install(site, "typo-plugin", "typo_plugin", "typo", field="temprature")
+    spec = tmp_path / "typo.yaml"
+    spec.write_text(
+        f"name: typo_spec\ntitle: a plugin with a typo\ndataset: {scenes}\nseeds: 1\nmethod: typo\n"
+        "preprocess: {sample_hz: 1.0, max_frames: 4, image_size: 32, window_s: 12.0}\n"
+        "variants:\n  - {label: typo}\noutputs:\n  - {kind: table, name: typo_spec, metrics: [f1]}\n"
+    )
+    result = cli("bench", "run", str(spec), "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}",
+                 "--cache-dir", str(tmp_path / "fs"))  # fmt: skip
+    assert result.exit_code == 1
+    where = f"{site / 'typo_plugin.py'}:{TYPO_LINE}"
+    failure = [line for line in result.output.splitlines() if "temprature" in line]
+    assert failure and f"method 'typo' failed at {where} (in _fit): AttributeError" in failure[0], result.output
+
+
+def test_a_located_error_crosses_a_process_pool_whole(site):
+    import pickle
+
+    install(site, "typo-plugin", "typo_plugin", "typo", field="temprature")
+    method = get_method("typo")()
+    with pytest.raises(MethodError) as located, method_errors(method):
+        method.fit(make_scene_dataset(1, seed=0), MethodContext(classes=CLASSES))
+    again = pickle.loads(pickle.dumps(located.value))
+    assert str(again) == str(located.value) and (again.file, again.line) == (located.value.file, located.value.line)
