@@ -189,6 +189,13 @@ FEATURES: dict[str, Callable[[Episode, PreprocessConfig], Any]] = {
 }
 
 
+def _per_episode(
+    function: Callable[[Episode, PreprocessConfig], Any],
+) -> Callable[[Sequence[Episode], PreprocessConfig], list[Any]]:
+    """A per-episode feature function applied to a few episodes at once, as the pretrained one is."""
+    return lambda episodes, config: [function(episode, config) for episode in episodes]
+
+
 def extract(
     dataset: Dataset,
     families: Sequence[str],
@@ -198,11 +205,9 @@ def extract(
     """One pass over the dataset: the features of each probe's feature set, per episode (None where a stream is
     absent). The pretrained vision features come from ``store`` (default: the feature store's default place)."""
     config = PreprocessConfig()
-    batched = {"vision-pretrained": pretrained_vision_features(store or open_store())}
-    sets = {spec.feature_set: spec.name for spec in PROBES if spec.name in families and spec.feature_set in FEATURES}
-    sets.update(
-        {spec.feature_set: spec.name for spec in PROBES if spec.name in families and spec.feature_set in batched}
-    )
+    functions = {name: _per_episode(function) for name, function in FEATURES.items()}
+    functions["vision-pretrained"] = pretrained_vision_features(store or open_store())
+    sets = {spec.feature_set: spec.name for spec in PROBES if spec.name in families and spec.feature_set in functions}
     ids, labels, tasks = [], [], []
     rows: dict[str, list] = {feature_set: [] for feature_set in sets}
     chunk: list[Episode] = []
@@ -211,15 +216,10 @@ def extract(
         for feature_set, values in rows.items():
             stream = MODALITY_OF.get(sets[feature_set])
             present = [stream is None or stream in episode.modalities for episode in episodes]
-            if feature_set in batched:
-                computed = iter(
-                    batched[feature_set]([e for e, has in zip(episodes, present, strict=True) if has], config)
-                )
-                values += [next(computed) if has else None for has in present]
-            else:
-                values += [
-                    FEATURES[feature_set](e, config) if has else None for e, has in zip(episodes, present, strict=True)
-                ]
+            computed = iter(
+                functions[feature_set]([e for e, has in zip(episodes, present, strict=True) if has], config)
+            )
+            values += [next(computed) if has else None for has in present]
         if progress:
             for _ in episodes:
                 progress()

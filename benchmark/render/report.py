@@ -188,11 +188,8 @@ def weights_note(grouped: dict[str, list], labels: Sequence[str]) -> str:
 
 def _weights_words(provenance: str) -> str:
     """A run's recorded backbone provenance in words: where its weights came from, or that it used none."""
-    try:
-        info = json.loads(provenance)
-    except json.JSONDecodeError:
-        info = None
-    if not isinstance(info, dict) or "weights" not in info:
+    info = _recorded_weights(provenance)
+    if "weights" not in info:
         return "no backbone"
     if info["weights"] == "random":
         return f"random weights ({info.get('backbone')}, not ImageNet)"
@@ -359,12 +356,13 @@ def render_spec(
     return report
 
 
-def _weights_kind(provenance: str) -> str | None:
-    """The ``weights`` field of a run's recorded provenance (``random``, ``IMAGENET1K_V1``, ``file``)."""
+def _recorded_weights(provenance: str) -> dict[str, Any]:
+    """A run's ``weights_provenance`` tag as a mapping; empty for ``none`` (no backbone) or anything unreadable."""
     try:
-        return json.loads(provenance).get("weights")
-    except (json.JSONDecodeError, AttributeError):
-        return None
+        info = json.loads(provenance)
+    except json.JSONDecodeError:
+        return {}
+    return info if isinstance(info, dict) else {}
 
 
 def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit: str, paper: dict[str, Any]) -> Path:
@@ -372,7 +370,7 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
     fingerprints = sorted(set().union(*(r.fingerprints for r in reports))) if reports else []
     provenance = sorted(set().union(*(r.provenance for r in reports))) if reports else []
     devices = sorted(set().union(*(r.devices for r in reports))) if reports else []
-    random_weights = any(_weights_kind(p) == "random" for p in provenance)
+    random_weights = any(_recorded_weights(p).get("weights") == "random" for p in provenance)
     lines = [
         "# CLUE-AI reproduction report",
         "",

@@ -53,8 +53,9 @@ class PackagedCheckpoint:
     version: str
 
     @property
-    def source(self) -> str:
-        return f"package {self.package} {self.version}"
+    def distribution(self) -> str:
+        """``NAME VERSION`` of the wheel, as provenance records it."""
+        return f"{self.package} {self.version}"
 
 
 def packaged_checkpoint() -> PackagedCheckpoint | None:
