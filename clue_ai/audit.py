@@ -20,7 +20,10 @@ episode's test predictions together):
   the visual stage samples, through the feature store (so the benchmark reuses what the audit extracted);
   per episode the identification frame's features, their change since the first sampled frame and their
   mean over the sampled frames, into a standardised logistic regression. It says whether the simulated
-  anomalies are visible to the kind of network the paper uses, before any of the suite's own training.
+  anomalies are visible to the kind of network the paper uses, before any of the suite's own training;
+- ``depth``: the depth camera alone (what FINO-Net's fourth channel adds): thumbnails of the first and the
+  identification frame's depth in metres (holes filled with the frame's median reading) and their
+  change, plus each frame's share of holes.
 
 A probe whose macro-F1 exceeds its threshold is flagged. A modality the dataset lacks is reported and
 its probe skipped.
@@ -46,11 +49,11 @@ from clue_ai.splits import stratified_split
 
 PAPER_SINGLE_MODALITY_F1 = {"proprio": 50.5, "audio": 80.5, "vision": 88.7}
 """CLUE-AI's single-modality F1 on the paper's real Baxter data (weighted F1, %)."""
-DEFAULT_THRESHOLDS = {"task": 50.0, "proprio": 65.0, "audio": 95.0, "vision": 100.0}
+DEFAULT_THRESHOLDS = {"task": 50.0, "proprio": 65.0, "audio": 95.0, "vision": 100.0, "depth": 100.0}
 """Macro-F1 (%) above which a probe is flagged: proprioception alone must stay within ~15 points of the
 paper's 50.5. The ``process`` probe's threshold is :data:`PROCESS_FACTOR` × chance unless given."""
 PROCESS_FACTOR = 2.1  # the recording process may give at most about twice chance: 30 for seven classes
-MODALITY_OF = {"proprio": "proprio", "audio": "audio", "vision": "frames"}
+MODALITY_OF = {"proprio": "proprio", "audio": "audio", "vision": "frames", "depth": "depth"}
 TINY = (16, 12)  # width, height of the downsampled frames the vision probe sees
 EPISODES_PER_BATCH = 8  # episodes whose features are computed together (their frames share backbone batches)
 
@@ -84,6 +87,7 @@ PROBES = [
         "ImageNet EfficientNet-Lite0 features of the sampled frames: last, last − first, mean",
         "vision-pretrained",
     ),
+    ProbeSpec("depth", "pca-logreg", "16×12 depth thumbnails of the first and identification frames + hole shares"),
 ]
 FAMILIES = tuple(dict.fromkeys(spec.name for spec in PROBES))
 
@@ -139,10 +143,15 @@ def process_features(episode: Episode, window_s: float) -> list[float]:
     return [duration, end, duration - end, frames, before, end - window_s, audio, proprio, proprio_rate]
 
 
-def _tiny(frame: np.ndarray) -> np.ndarray:
+def _thumbnail(image: np.ndarray) -> np.ndarray:
+    """``image`` averaged down to :data:`TINY`, flattened to float32."""
     import cv2
 
-    return cv2.resize(np.asarray(frame), TINY, interpolation=cv2.INTER_AREA).astype(np.float32).ravel() / 255
+    return cv2.resize(np.asarray(image), TINY, interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
+
+
+def _tiny(frame: np.ndarray) -> np.ndarray:
+    return _thumbnail(frame) / 255
 
 
 def vision_features(episode: Episode, config: PreprocessConfig) -> np.ndarray:
@@ -153,6 +162,28 @@ def vision_features(episode: Episode, config: PreprocessConfig) -> np.ndarray:
     a, b = _tiny(first), _tiny(last)
     hist = np.concatenate([np.histogram(last[..., c], bins=8, range=(0, 256))[0] for c in range(3)])
     return np.concatenate([b, b - a, hist / max(1, hist.sum() / 3)])
+
+
+def depth_features(episode: Episode, config: PreprocessConfig) -> np.ndarray:
+    """Thumbnails (metres) of the depth at the first and the identification frame, their change and each frame's
+    share of pixels without a reading (a hole reads as the frame's median, so the thumbnail keeps its scale)."""
+    indices = sample_frame_indices(episode.frame_times, episode.end_time, config.sample_hz, config.max_frames)
+    thumbnails, holes = [], []
+    for index in (int(indices[0]), int(indices[-1])):
+        mm = np.asarray(episode.depth[index]).astype(np.float32)
+        valid = mm > 0
+        filled = np.where(valid, mm, np.median(mm[valid]) if valid.any() else 0.0) / 1000
+        thumbnails.append(_thumbnail(filled))
+        holes.append(1.0 - float(valid.mean()))
+    first, last = thumbnails
+    return np.concatenate([last, last - first, holes])
+
+
+def has_stream(episode: Episode, stream: str | None) -> bool:
+    """Whether ``episode`` carries ``stream`` (a modality, or ``depth``); None: every episode does."""
+    if stream == "depth":
+        return episode.depth is not None
+    return stream is None or stream in episode.modalities
 
 
 def audio_features(episode: Episode, config: PreprocessConfig) -> np.ndarray:
@@ -186,6 +217,7 @@ FEATURES: dict[str, Callable[[Episode, PreprocessConfig], Any]] = {
     "proprio": proprio_window,
     "audio": audio_features,
     "vision": vision_features,
+    "depth": depth_features,
 }
 
 
@@ -215,7 +247,7 @@ def extract(
     def add(episodes: list[Episode]) -> None:
         for feature_set, values in rows.items():
             stream = MODALITY_OF.get(sets[feature_set])
-            present = [stream is None or stream in episode.modalities for episode in episodes]
+            present = [has_stream(episode, stream) for episode in episodes]
             computed = iter(
                 functions[feature_set]([e for e, has in zip(episodes, present, strict=True) if has], config)
             )

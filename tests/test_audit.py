@@ -156,3 +156,23 @@ def test_the_pretrained_vision_probe_sees_what_the_frames_show_and_reuses_the_st
     )
     hidden = audit(dataset(tmp_path / "hidden", False), seeds=3, families=["vision"], store=store)
     assert _probe(hidden, "vision", "logreg").macro_f1 < 60
+
+
+def test_the_depth_probe_reads_what_the_depth_shows_and_nothing_else(tmp_path: Path) -> None:
+    """Depth where the last frame's box is nearer for one class: the probe finds it; random depth: chance."""
+    episodes = []
+    for k in range(36):
+        label = CLASSES[k % 3]
+        episode = make_episode(f"e{k:03d}", label, seed=k, n_frames=5, size=(24, 32), sample_rate=4000, depth=True)
+        depth = np.asarray(episode.depth).copy()
+        depth[:, :, :] = 1000
+        depth[:, 6:12, 4:12] = 0  # a hole, as a real sensor has
+        if label == "OTA":
+            depth[-1, 10:20, 16:28] = 800  # something stands up in the last frame
+        episode.depth = depth
+        episodes.append(episode)
+    report = audit(Dataset.open(write_dataset(tmp_path / "ds", episodes, classes=CLASSES)), seeds=2, families=["depth"])
+    probe = _probe(report, "depth")
+    assert probe.features == 2 * 16 * 12 + 2 and probe.macro_f1 > 60  # OTA told apart from the other two
+    clean = audit(_dataset(tmp_path / "clean", leaky=False), seeds=2, families=["depth"])
+    assert "no depth stream" in _probe(clean, "depth").skipped

@@ -129,10 +129,10 @@ def preview(path: Path, out: Path, episodes: tuple[str, ...]) -> None:
     "thresholds",
     multiple=True,
     metavar="PROBE=F1",
-    help="Flag PROBE (process, task, proprio, audio, vision) above this macro-F1 %; repeatable.",
+    help="Flag PROBE (process, task, proprio, audio, vision, depth) above this macro-F1 %; repeatable.",
 )
 @click.option(
-    "--probe", "probes", multiple=True, help="Run only this probe family (process, task, proprio, audio, vision)."
+    "--probe", "probes", multiple=True, help="Run only this probe family (process, task, proprio, audio, vision, depth)."
 )
 @click.option("--fail-on-flag", is_flag=True, help="Exit 1 if any probe is flagged.")
 @cli_options(Resources, "cache_dir")

@@ -62,6 +62,11 @@ class HeadCamera:
         self.view = pb.computeViewMatrix(self.eye.tolist(), self.target.tolist(), [0, 0, 1])
         self.projection = pb.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, NEAR, FAR)
 
+    @property
+    def focal_px(self) -> float:
+        """The focal length in pixels (``fov_deg`` is vertical, as pybullet takes it)."""
+        return self.height / 2 / float(np.tan(np.radians(self.fov_deg) / 2))
+
     def capture(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The renderer's exact image of the current scene: RGB uint8 [H,W,3], depth float32 metres, body ids
         per pixel (-1 background). The sensor model (:class:`~clue_ai.sim.noise.CameraSensor`) comes after."""

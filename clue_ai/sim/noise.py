@@ -59,6 +59,10 @@ class CameraNoise:
     depth_noise_per_m2: float = 1.5e-3  # depth std = k·z² (m), as measured for structured-light RGB-D sensors
     depth_step_per_m2: float = 2.85e-3  # and depth resolution (disparity quantisation step) = k·z² (m)
     depth_noise_cell_px: int = 8  # the noise is correlated over the sensor's ~9×9 px matching window
+    depth_baseline_m: float = 0.075  # projector–camera baseline: surfaces the projector cannot see read 0 (shadows)
+    depth_range_m: tuple[float, float] = (0.4, 4.0)  # no reading nearer or farther (near-mode structured light)
+    depth_edge_jump: float = 0.03  # a step in depth above this fraction of the distance is an object's edge
+    depth_edge_dropout: float = 0.5  # probability that a pixel on such an edge has no reading
 
 
 @dataclass(frozen=True)
@@ -96,10 +100,24 @@ def gripper_readings(
 class CameraSensor:
     """Per-frame image formation after the renderer: shot and read noise, drifting exposure and white
     balance (mean-reverting random walks over the episode), a little head shake; depth noise ∝ z², correlated
-    over the depth sensor's matching window, then quantised in steps ∝ z²."""
+    over the depth sensor's matching window, then quantised in steps ∝ z², with the holes of a structured-light
+    sensor (:meth:`depth_holes`).
 
-    def __init__(self, noise: CameraNoise, rng: np.random.Generator, enabled: bool = True):
+    ``focal_px`` is the camera's focal length in pixels (the projector shadows' width depends on it);
+    ``depth_rng`` draws the edge dropouts, apart from ``rng`` so that the depth model's draws leave every
+    other sensor's unchanged."""
+
+    def __init__(
+        self,
+        noise: CameraNoise,
+        rng: np.random.Generator,
+        enabled: bool = True,
+        focal_px: float = 525.0,
+        depth_rng: np.random.Generator | None = None,
+    ):
         self.noise, self.rng, self.enabled = noise, rng, enabled
+        self.focal_px = focal_px
+        self.depth_rng = depth_rng if depth_rng is not None else np.random.default_rng(0)
         self.exposure = 0.0
         self.balance = np.zeros(3)
 
@@ -123,8 +141,10 @@ class CameraSensor:
         return np.clip(signal + 0.5, 0, 255).astype(np.uint8)
 
     def depth_mm(self, metres: np.ndarray) -> np.ndarray:
-        """float metres [H, W] → uint16 millimetres (noisy, then quantised in depth-dependent steps)."""
+        """float metres [H, W] → uint16 millimetres (noisy, then quantised in depth-dependent steps; 0 where the
+        sensor has no reading)."""
         if self.enabled:
+            holes = self.depth_holes(metres)
             z2 = metres**2
             height, width = metres.shape
             cell = self.noise.depth_noise_cell_px
@@ -132,8 +152,31 @@ class CameraSensor:
             field = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_LINEAR)
             metres = metres + self.noise.depth_noise_per_m2 * z2 * field
             step = self.noise.depth_step_per_m2 * z2
-            metres = np.round(metres / step) * step
+            metres = np.where(holes, 0.0, np.round(metres / step) * step)
         return np.clip(metres * 1000 + 0.5, 0, 65535).astype(np.uint16)
+
+    def depth_holes(self, metres: np.ndarray) -> np.ndarray:
+        """Where a structured-light sensor has no reading [H, W] bool: out of range; in the projector's shadow
+        (a surface hidden from the projector, offset by the baseline to the camera's right, behind a nearer
+        edge: a band left of each near object as wide as the disparity step, f·b·(1/z_near − 1/z_far)
+        pixels); and, with probability ``depth_edge_dropout``, on a depth edge (mixed pixels the matcher
+        rejects)."""
+        n = self.noise
+        near, far = n.depth_range_m
+        holes = (metres < near) | (metres > far)
+        # column x is hidden when a pixel x' > x has disparity d[x'] > d[x] + (x' - x): reverse running max of d - x
+        reach = self.focal_px * n.depth_baseline_m / np.maximum(metres, 1e-3) - np.arange(metres.shape[1])
+        hidden_by = np.maximum.accumulate(reach[:, ::-1], axis=1)[:, ::-1]
+        holes[:, :-1] |= hidden_by[:, 1:] > reach[:, :-1] + 0.5
+        jump = n.depth_edge_jump * metres
+        edge = np.zeros_like(holes)
+        step_x = np.abs(np.diff(metres, axis=1)) > jump[:, 1:]
+        step_y = np.abs(np.diff(metres, axis=0)) > jump[1:]
+        edge[:, 1:] |= step_x
+        edge[:, :-1] |= step_x
+        edge[1:] |= step_y
+        edge[:-1] |= step_y
+        return holes | (edge & (self.depth_rng.random(metres.shape) < n.depth_edge_dropout))
 
 
 def _gaussian(shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:

@@ -118,7 +118,8 @@ def _episode(label, task, episode_id, config, seed, attempt, rejections, scenari
     rng = recorder.rng
     noise = SensorNoise.clean() if config.clean else SensorNoise()
     lead = times.lead_in
-    camera = CameraSensor(noise.camera, rng, noise.enabled)
+    depth_rng = np.random.default_rng(np.random.SeedSequence([seed, attempt, 0xDE]))  # apart: see CameraSensor
+    camera = CameraSensor(noise.camera, rng, noise.enabled, recorder.camera.focal_px, depth_rng)
     n_lead = round(lead * config.camera_hz)  # the scene at rest before t = 0 of the simulation
     raw_frames = [rec.frames[0]] * n_lead + rec.frames
     frames = np.stack([camera.rgb(frame) for frame in raw_frames])
