@@ -132,7 +132,10 @@ def preview(path: Path, out: Path, episodes: tuple[str, ...]) -> None:
     help="Flag PROBE (process, task, proprio, audio, vision, depth) above this macro-F1 %; repeatable.",
 )
 @click.option(
-    "--probe", "probes", multiple=True, help="Run only this probe family (process, task, proprio, audio, vision, depth)."
+    "--probe",
+    "probes",
+    multiple=True,
+    help="Run only this probe family (process, task, proprio, audio, vision, depth).",
 )
 @click.option("--fail-on-flag", is_flag=True, help="Exit 1 if any probe is flagged.")
 @cli_options(Resources, "cache_dir")
