@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from benchmark.datasets import SimulationProgress, resolve_dataset
 from benchmark.settings import BenchOptions
-from benchmark.spec import ExperimentSpec, Profile, load_profile, variant_params
+from benchmark.spec import ExperimentSpec, Profile, variant_params
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
 from clue_ai.features.store import open_store
@@ -132,7 +132,7 @@ def plan(
     profile: Profile | None = None,
 ) -> list[RunConfig]:
     """The spec's runs, each identified by its config, the datasets' fingerprints and the resolved weights."""
-    profile = profile or load_profile(options.profile)
+    profile = profile or options.loaded_profile()
     path = resolve_dataset(spec, profile, options, progress)
     dataset = Dataset.open(path)
     test = None

@@ -16,12 +16,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from benchmark.datasets import SimulationProgress
+from benchmark.datasets import SimulationProgress, unconfigured
 from benchmark.dispatch import DispatchCounts, SpecDispatch
 from benchmark.executors import run_executor
 from benchmark.plan import RunConfig, plan
 from benchmark.settings import BenchOptions
-from benchmark.spec import ExperimentSpec, load_profile
+from benchmark.spec import ExperimentSpec
 from benchmark.threads import default_threads
 from benchmark.tracking import RunStore
 from benchmark.weights_policy import check_pretrained
@@ -40,6 +40,7 @@ class RunFailure:
 class BenchResult(DispatchCounts):
     planned: int = 0
     failures: list[RunFailure] = field(default_factory=list)
+    skipped_specs: dict[str, str] = field(default_factory=dict)  # optional spec -> why it did not run
 
 
 def git_commit() -> str:
@@ -69,7 +70,7 @@ def run_specs(
     tables) is copied with its artifacts instead of being trained again.
     """
     check_pretrained(specs, options)  # before any dataset is simulated or opened, before the store exists
-    profile = load_profile(options.profile)  # a bad profile fails before any store is created
+    profile = options.loaded_profile()  # a bad profile fails before any store is created
     run_store = RunStore(options.resolved_tracking_uri, options.artifact_root)
     result = BenchResult()
     base_tags = {
@@ -85,6 +86,11 @@ def run_specs(
     try:
         planned = []
         for spec in specs:
+            reason = unconfigured(spec, profile)
+            if reason is not None:
+                log.warning("%s: %s", spec.name, reason)
+                result.skipped_specs[spec.name] = reason
+                continue
             runs = plan(spec, options, progress, profile)
             experiment_id = run_store.experiment_id(spec.name)
             done = run_store.finished_hashes(experiment_id)

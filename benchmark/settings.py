@@ -37,6 +37,13 @@ class BenchOptions(Resources):
         help="Threads per run, the same on every executor (recorded with each run); default: cores ÷ workers.",
         type=click.IntRange(min=1),
     )
+    overrides: tuple[str, ...] = setting(
+        (),
+        help="KEY=VALUE: override a field of the profile (YAML value; repeatable), e.g. --set seeds=2, "
+        "--set params.clue-ai.epochs=5, --set datasets.real=PATH (a native dataset or a FAILURE-layout folder).",
+        flag="--set",
+        multiple=True,
+    )
     workdir: Path = Path(".")
 
     def __post_init__(self) -> None:
@@ -46,6 +53,12 @@ class BenchOptions(Resources):
             raise ConfigError("--scheduler needs --executor dask")
         if Path(self.profile).suffix in (".yaml", ".yml"):  # runs are tagged with it: one name for one file
             self.profile = str(Path(self.profile).resolve())
+
+    def loaded_profile(self) -> Any:
+        """The profile these options name, with their ``--set`` overrides (a :class:`benchmark.spec.Profile`)."""
+        from benchmark.spec import load_profile
+
+        return load_profile(self.profile, self.overrides)
 
     @property
     def resolved_tracking_uri(self) -> str:

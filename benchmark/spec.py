@@ -11,6 +11,7 @@ is :mod:`benchmark.plan`'s job.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from contextlib import suppress
 from pathlib import Path
@@ -82,6 +83,7 @@ class ExperimentSpec(_Strict):
     test_noise: list[float] = Field(default_factory=lambda: [0.0])
     test_dataset: str | None = None  # cross-dataset: train on every episode of `dataset`, test on all of this one
     class_map: dict[str, str] | None = None  # model class -> test class ("*": every other), for test_dataset
+    optional: bool = False  # skipped, with one line, when the profile does not configure a dataset it names
     reference: str | None = None  # the variant every row is compared with (default: see reference_among)
     variants: list[Variant] = Field(min_length=1)
     outputs: list[Output] = Field(default_factory=list)
@@ -134,7 +136,11 @@ class ExperimentSpec(_Strict):
 
 
 class DatasetSource(_Strict):
-    """Where a profile's named dataset lives and how to simulate it when absent."""
+    """Where a profile's named dataset lives and how to simulate it when absent.
+
+    ``path`` (under ``--data-dir`` unless absolute) holds a native dataset, or a folder in the FAILURE
+    dataset's layout, which is imported once into ``DATA_DIR/imported/NAME`` (:mod:`benchmark.datasets`).
+    """
 
     path: str
     simulate: dict[str, Any] | None = None  # keyword arguments of clue_ai.sim.generate_dataset
@@ -209,6 +215,7 @@ def _read_yaml(path: Path) -> Any:
 
 
 def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
+    """Every profile of ``path`` (the suite's ``profiles.yaml``), by name."""
     raw = _read_yaml(path) or {}
     try:
         return {name: Profile(**body).located(f"profile {name!r} of {path}") for name, body in raw.items()}
@@ -216,19 +223,53 @@ def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
         raise ConfigError("\n".join(_format_errors(error, str(path)))) from None
 
 
-def load_profile(name_or_path: str) -> Profile:
-    """One of the suite's profiles by name, or a YAML file holding one profile's fields."""
+def load_profile(name_or_path: str, overrides: Sequence[str] = ()) -> Profile:
+    """One of the suite's profiles by name, or a YAML file holding one profile's fields, with ``overrides``
+    (``KEY=VALUE``, dotted keys into the profile's fields, YAML values: :func:`apply_overrides`)."""
     path = Path(name_or_path)
     if path.suffix in (".yaml", ".yml"):
-        raw = _read_yaml(path) or {}
+        raw, origin, file = _read_yaml(path) or {}, f"profile file {path}", str(path)
+    else:
+        profiles = _read_yaml(PROFILES_FILE) or {}
+        if name_or_path not in profiles:
+            raise ConfigError(f"unknown profile {name_or_path!r}; choose from {sorted(profiles)} or give a YAML file")
+        raw, origin, file = profiles[name_or_path], f"profile {name_or_path!r} of {PROFILES_FILE}", str(PROFILES_FILE)
+    if overrides:
+        raw = apply_overrides(raw, overrides)
+        origin, file = f"{origin} with --set {' '.join(overrides)}", f"{file} (with --set)"
+    try:
+        return Profile(**raw).located(origin)
+    except ValidationError as error:
+        raise ConfigError("\n".join(_format_errors(error, file))) from None
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """``raw`` (a profile's fields) with each ``KEY=VALUE`` set: ``seeds=2``, ``params.clue-ai.epochs=5``,
+    ``datasets.real=PATH`` (a dataset given as a string is its ``path``). Values parse as YAML."""
+    out = copy.deepcopy(dict(raw))
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        parts = key.split(".")
+        if not sep or not all(parts):
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, the key dotted into the profile's fields")
         try:
-            return Profile(**raw).located(f"profile file {path}")
-        except ValidationError as error:
-            raise ConfigError("\n".join(_format_errors(error, str(path)))) from None
-    profiles = load_profiles()
-    if name_or_path not in profiles:
-        raise ConfigError(f"unknown profile {name_or_path!r}; choose from {sorted(profiles)} or give a YAML file")
-    return profiles[name_or_path]
+            value = yaml.safe_load(text)
+        except yaml.YAMLError as error:
+            raise ConfigError(f"--set {item!r}: the value is not valid YAML ({error})") from None
+        if parts[0] == "datasets" and len(parts) == 2 and isinstance(value, str):
+            value = {"path": value}
+        node = out
+        for depth, part in enumerate(parts[:-1]):
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            elif not isinstance(child, dict):
+                raise ConfigError(f"--set {item!r}: {'.'.join(parts[: depth + 1])} is not a mapping")
+            else:
+                child = node[part] = dict(child)
+            node = child
+        node[parts[-1]] = value
+    return out
 
 
 def resolve_spec_path(name_or_path: str | Path) -> Path:

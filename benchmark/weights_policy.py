@@ -11,7 +11,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from benchmark.settings import BenchOptions
-from benchmark.spec import ExperimentSpec, Profile, load_profile, variant_params
+from benchmark.spec import ExperimentSpec, Profile, variant_params
 from clue_ai.errors import ConfigError
 from clue_ai.features.store import open_store
 from clue_ai.methods import Method, get_method
@@ -33,7 +33,7 @@ def random_weight_variants(
 
 def check_pretrained(specs: Sequence[ExperimentSpec], options: BenchOptions) -> None:
     """A profile that requires pretrained backbones refuses random ones unless ``--allow-random-weights``."""
-    profile = load_profile(options.profile)
+    profile = options.loaded_profile()
     if not profile.require_pretrained or options.allow_random_weights:
         return
     store = open_store(options)

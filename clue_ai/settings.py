@@ -41,13 +41,15 @@ def default_device() -> str:
 
 
 def setting(default: Any = dataclasses.MISSING, *, help: str, factory: Callable[[], Any] | None = None,
-            type: Any = None, flag: str | None = None, hidden: bool = False) -> Any:  # fmt: skip
+            type: Any = None, flag: str | None = None, hidden: bool = False,
+            multiple: bool = False) -> Any:  # fmt: skip
     """A settings field that is also a command-line option (``--field-name`` unless ``flag`` says otherwise).
 
     ``factory`` defaults are resolved when the settings object is made, so a CLI option left out
-    gets the same value as the dataclass (its help names the factory's documented default).
+    gets the same value as the dataclass (its help names the factory's documented default). A ``multiple``
+    option may be given several times; the field holds a tuple of the values.
     """
-    metadata = {"help": help, "type": type, "flag": flag, "hidden": hidden}
+    metadata = {"help": help, "type": type, "flag": flag, "hidden": hidden, "multiple": multiple}
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -76,7 +78,10 @@ def cli_options(settings_type: type, *names: str) -> Callable[[Callable], Callab
                 continue
             if meta["type"] is not None:
                 kwargs["type"] = meta["type"]
-            command = click.option(flag, f.name, default=default, show_default=has_default, **kwargs)(command)
+            if meta.get("multiple"):
+                kwargs["multiple"] = True
+            show = has_default and not meta.get("multiple")
+            command = click.option(flag, f.name, default=default, show_default=show, **kwargs)(command)
         return command
 
     return decorate

@@ -95,16 +95,9 @@ def test_json_output_is_data(tmp_path: Path) -> None:
 
 def test_an_imported_failure_dataset_is_audited_without_its_missing_gripper(tmp_path: Path) -> None:
     """The FAILURE layout (no gripper stream, audio missing for some bags) goes through import and audit."""
-    from test_import_failure import ORIGIN, _bag, _wav
+    from test_import_failure import failure_folder
 
-    root = tmp_path / "failure"
-    rows = ["name,label,start"]
-    for k in range(16):
-        _bag(root, "place", str(k), 4 + k % 3, None, seed=10 * k)
-        if k % 4:
-            _wav(root, "place", str(k), 2.0, channels=1)
-        rows.append(f"{k},{k % 2},{ORIGIN + 1.0 if k % 2 else ''}")
-    (root / "imgs_awb" / "place" / "annotation.txt").write_text("\n".join(rows) + "\n")
+    root = failure_folder(tmp_path / "failure", 16, audio_every=4)
     imported = CliRunner().invoke(main, ["-q", "import", "failure", str(root), "--out", str(tmp_path / "ds")])
     assert imported.exit_code == 0, imported.output
     args = [

@@ -50,6 +50,19 @@ def _wav(root: Path, action: str, bag: str, seconds: float, channels: int) -> No
     sf.write(folder / f"{bag}.wav", samples, 8000, subtype="PCM_16")
 
 
+def failure_folder(root: Path, bags: int, audio_every: int = 1, action: str = "place") -> Path:
+    """A FAILURE-layout folder of ``bags`` bags of one action, alternately success and failure (failing 1 s in),
+    with depth, and audio for all but every ``audio_every``-th bag (1: all have audio)."""
+    rows = ["name,label,start"]
+    for k in range(bags):
+        _bag(root, action, str(k), 4 + k % 3, "uint16", seed=10 * k)
+        if audio_every == 1 or k % audio_every:
+            _wav(root, action, str(k), 2.0, channels=1)
+        rows.append(f"{k},{k % 2},{ORIGIN + 1.0 if k % 2 else ''}")
+    (root / "imgs_awb" / action / "annotation.txt").write_text("\n".join(rows) + "\n")
+    return root
+
+
 @pytest.fixture
 def failure_root(tmp_path: Path) -> Path:
     """place: per-action annotation.txt with start (old names ``3_...``); pour: the released annotation.zip."""

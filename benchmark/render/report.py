@@ -15,7 +15,7 @@ import io
 import json
 import logging
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -61,6 +61,7 @@ class SpecReport:
     seeds_found: int = 0
     seeds_expected: int = 0
     ignored: int = 0  # finished runs of older configurations of the same variants
+    skipped: str | None = None  # why an optional spec did not run (benchmark.datasets.unconfigured)
 
 
 def recorded_runs(
@@ -406,7 +407,9 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
     ]
     for report in reports:
         status = f"{report.seeds_found}/{report.seeds_expected} runs recorded"
-        if report.ignored:
+        if report.skipped:
+            status = report.skipped
+        elif report.ignored:
             status += f" ({report.ignored} runs of older configurations ignored)"
         lines += [f"## {report.spec.title}", "", f"Spec `{report.spec.name}` — {status}.", ""]
         notes = []
@@ -424,10 +427,21 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
 
 
 def render_reproduction(
-    specs: Sequence[ExperimentSpec], tracking_uri: str, profile: str, commit: str, out: Path
+    specs: Sequence[ExperimentSpec],
+    tracking_uri: str,
+    profile: str,
+    commit: str,
+    out: Path,
+    skipped: Mapping[str, str] | None = None,
 ) -> Path:
-    """Render every spec's outputs and the index from MLflow alone; returns the index path."""
+    """Render every spec's outputs and the index from MLflow alone; returns the index path. ``skipped``: the
+    optional specs that cannot run under the profile, with why (the index says it where their tables would be)."""
     run_store = RunStore(tracking_uri)
     paper = load_paper()
-    reports = [render_spec(spec, run_store, profile, paper, out) for spec in specs]
+    reports = []
+    for spec in specs:
+        if skipped and spec.name in skipped:
+            reports.append(SpecReport(spec, skipped=skipped[spec.name]))
+        else:
+            reports.append(render_spec(spec, run_store, profile, paper, out))
     return render_index(reports, out, profile, commit, paper)

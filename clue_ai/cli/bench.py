@@ -122,10 +122,13 @@ def render(specs, out, **run_settings) -> None:
 
 
 def _render(specs, options, out: Path) -> Path:
+    from benchmark.datasets import unconfigured
     from benchmark.render.report import render_reproduction
     from benchmark.runner import git_commit
 
-    return render_reproduction(specs, options.resolved_tracking_uri, options.profile, git_commit(), out)
+    profile = options.loaded_profile()
+    skipped = {spec.name: reason for spec in specs if (reason := unconfigured(spec, profile)) is not None}
+    return render_reproduction(specs, options.resolved_tracking_uri, options.profile, git_commit(), out, skipped)
 
 
 @click.command("reproduce")
