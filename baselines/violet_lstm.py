@@ -112,6 +112,12 @@ class _Net(nn.Module):
         return self.head(self.dropout(hidden[-1]))
 
 
+def inverse_frequency_weights(labels: torch.Tensor, n_classes: int) -> torch.Tensor:
+    """Class weights ``n / (classes present · count)`` (scikit-learn's "balanced"); 0 for an absent class."""
+    counts = torch.bincount(labels, minlength=n_classes).float()
+    return torch.where(counts > 0, len(labels) / (torch.count_nonzero(counts) * counts.clamp(min=1)), 0.0)
+
+
 @contextmanager
 def _single_thread() -> Iterator[None]:
     """Run torch on one intra-op thread: the network is tiny, so more threads only add synchronisation
@@ -210,8 +216,7 @@ class VioletLSTM(Method):
         self._scale = np.where(std > 1e-6, std, 1.0)
         sequences = self._standardise(raw)
         labels = torch.tensor([ctx.classes.index(e.label) for e in train])
-        counts = torch.bincount(labels, minlength=len(ctx.classes)).float()
-        weights = torch.where(counts > 0, len(train) / (torch.count_nonzero(counts) * counts.clamp(min=1)), 0.0)
+        weights = inverse_frequency_weights(labels, len(ctx.classes))
         with torch.random.fork_rng(devices=[]), _single_thread():
             torch.manual_seed(ctx.seed)
             net = _Net(steps.shape[1], p.hidden, len(ctx.classes), p.dropout).to(ctx.device)

@@ -16,6 +16,9 @@ FAST = {
                 "--set", "fusion_hidden=16", "--set", "batch_size=8", "--set", "lr=0.001"],
     "ipca-hmm": ["--set", "audio_weight=0", "--set", "n_components=8", "--set", "covariance_type=spherical"],
     "violet-lstm": ["--set", "epochs=5", "--set", "parse_size=32"],
+    "fino-net": ["--set", "image_size=40", "--set", "channels=[8,16,16]", "--set", "dense=32",
+                 "--set", "audio_filters=8", "--set", "audio_kernel=8", "--set", "epochs=3", "--set", "lr=0.003",
+                 "--set", "batch_size=8"],
 }  # fmt: skip
 PREPROCESS = ["--set", "preprocess.sample_hz=1.0", "--set", "preprocess.max_frames=4",
               "--set", "preprocess.image_size=64", "--set", "preprocess.window_s=12.0"]  # fmt: skip

@@ -24,6 +24,7 @@ BUILT_IN = {
     "clue-ai": "clue_ai.cluenet.method:ClueAI",
     "ipca-hmm": "baselines.ipca_hmm:IPCAHMM",
     "violet-lstm": "baselines.violet_lstm:VioletLSTM",
+    "fino-net": "baselines.fino_net:FINONet",
 }
 
 
