@@ -38,6 +38,12 @@ quick:
       {backbone: efficientnet_lite0, epochs: 30, lr: 0.0005, hidden: 256, batch_size: 4, projection: auto,
        trunk: eager, pooling: avg, frame_reference: first, stream_dropout: 0.3}
     violet-lstm: {epochs: 40}
+    # FINO-Net's defaults are their code's (224 px, 64/128/128 channels, a 1024-unit dense layer, lr 1e-6 for
+    # 1000 epochs): far beyond a CPU. Here 48 px inputs, 16/32/32 channels, 128 units, 20 epochs at 2e-3 in
+    # batches of 8: one fit on 35 sim-quick episodes + predicting 35 takes about 35 s on one thread
+    # (docs/baselines.md gives the measurement and its F1).
+    fino-net: {image_size: 48, channels: [16, 32, 32], dense: 128, audio_filters: 32, epochs: 20, lr: 0.002,
+               batch_size: 8}
     ipca-hmm: {audio_params: {epochs: 12, lr: 0.001, batch_size: 4}}
   datasets:
     default: {path: sim-quick, simulate: {per_class: 10, seed: 0, width: 320, height: 240}}
