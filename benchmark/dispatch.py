@@ -11,7 +11,7 @@ taking them all.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +19,7 @@ from pathlib import Path
 from benchmark.execute import RunEnv, execute_run
 from benchmark.executors import RunExecutor
 from benchmark.plan import RunConfig
+from benchmark.records import detection_metrics
 from benchmark.settings import BenchOptions
 from benchmark.tracking import RunStore
 from clue_ai.features.backbones import random_fallback_warnings
@@ -47,6 +48,8 @@ class SpecDispatch:
     options: BenchOptions
     counts: DispatchCounts
     seeds_planned: dict[str, int] = field(default_factory=dict)  # by variant: what the renderer expects
+    normal_class: str | None = None  # a detection spec's: every run it records, executed or copied, carries
+    # its detection metrics (the source of a copy, e.g. the comparative spec's, did not record them)
     parents: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -97,7 +100,8 @@ class SpecDispatch:
         if run.config_hash in self.elsewhere:
             name = f"{run.variant} · seed {run.seed}"
             tags = {"spec": self.spec_name, "variant": run.variant, "seeds_planned": self._seeds(run)}
-            self.run_store.copy_run(self.elsewhere[run.config_hash], self.experiment_id, parent, name, tags)
+            source = self.elsewhere[run.config_hash]
+            self.run_store.copy_run(source, self.experiment_id, parent, name, tags, self._detection_metrics)
             self.counts.copied += 1
             return None
         return RunEnv(
@@ -111,7 +115,15 @@ class SpecDispatch:
             quiet=logging.getLogger().level >= logging.ERROR,
             warned_backbones=random_fallback_warnings(),
             tags={**self.base_tags, "spec": self.spec_name, "seeds_planned": self._seeds(run)},
+            normal_class=self.normal_class,
         )
+
+    def _detection_metrics(self, artifacts: Mapping[str, bytes]) -> dict[str, float]:
+        """A copied run's detection metrics, from its predictions as the executor computes them (none outside a
+        detection spec)."""
+        if self.normal_class is None:
+            return {}
+        return detection_metrics(artifacts["predictions.csv"], self.normal_class)
 
     def _seeds(self, run: RunConfig) -> str:
         return str(self.seeds_planned.get(run.variant, 0))

@@ -8,7 +8,9 @@ renderer. What a run records (the renderer reads nothing else):
   paper's time table measures), ``train_seconds_per_epoch`` when the method has epochs
   (:attr:`~clue_ai.methods.Method.epochs`),
   ``test_seconds`` (clean ``predict_proba``, extraction excluded), the clean test scores, and the
-  scores at every noise level under ``noise_<p>/<metric>``;
+  scores at every noise level under ``noise_<p>/<metric>``; in a ``task: detection`` spec also its
+  detection metrics (:func:`benchmark.records.detection_metrics`, from the run's ``predictions.csv``:
+  ``detection_<metric>`` and ``noise_<p>/detection_<metric>``);
 * artifacts: ``predictions.csv`` (every test episode at every noise level: label, prediction,
   probabilities — enough to redo any statistic), ``confusion.json`` (clean test set) and, for a
   Grad-CAM spec, ``gradcam.npz``/``gradcam.json``;
@@ -28,7 +30,7 @@ import numpy as np
 
 from benchmark.datasets import open_checked
 from benchmark.plan import RunConfig
-from benchmark.records import noise_key
+from benchmark.records import detection_metrics, noise_key
 from benchmark.threads import apply_threads
 from benchmark.tracking import RunStore, flatten
 from clue_ai.features import open_store
@@ -54,6 +56,7 @@ class RunEnv:
     quiet: bool = False  # the driver's --quiet: a worker process logs in the driver's format and level
     warned_backbones: tuple[str, ...] = ()  # random-weight warnings the driver printed: a worker does not repeat them
     tags: dict[str, str] = field(default_factory=dict)
+    normal_class: str | None = None  # a detection spec's: its detection metrics are recorded too
 
 
 def predictions_csv(evaluations: list[Evaluation]) -> bytes:
@@ -96,6 +99,8 @@ def execute_run(run: RunConfig, env: RunEnv) -> dict[str, float]:
         params["class_map"] = json.dumps(run.class_map)  # its keys ("*") are not valid MLflow parameter names
         run_store.log(run_id, params=params)
         metrics, artifacts, extra_tags = fit_and_score(run, env)
+        if env.normal_class is not None:
+            metrics.update(detection_metrics(artifacts["predictions.csv"], env.normal_class))
         run_store.log(run_id, metrics=metrics, tags=extra_tags)
         run_store.log_files(run_id, artifacts)
     return metrics
@@ -112,7 +117,9 @@ def fit_and_score(run: RunConfig, env: RunEnv) -> tuple[dict[str, float], dict[s
     method = make_method(run.method, run.params)
     class_map = ClassMap(run.class_map) if run.class_map else None
     with method_errors(method):  # a failure in a plugin's code is one line naming the method, its file and line
-        result = pipeline.run(method, run.seed, run.test_size, run.test_noise, test_dataset, class_map)
+        result = pipeline.run(
+            method, run.seed, run.test_size, run.test_noise, test_dataset, class_map, run.binary_normal
+        )
     metrics = run_metrics(result, method.epochs)
     metrics["store_frames_extracted"] = store.stats.frames_extracted
     metrics["store_cache_hits"] = store.stats.cache_hits

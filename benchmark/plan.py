@@ -3,9 +3,9 @@
 Expansion gives one :class:`RunConfig` per (variant, seed). Its :attr:`~RunConfig.config_hash` covers
 the method, its complete validated parameters, the resolved pretrained weights, the dataset's
 fingerprint, the seed, the split, the preprocessing, the noise levels with the corrupted recording's
-seed, and a cross-dataset spec's test data — never a name or a path — so a recorded run is recognised,
-and skipped or copied, whatever spec, profile or folder asks for it again. :func:`plan` resolves a
-spec's datasets and weights first.
+seed, a cross-dataset spec's test data and a binary-trained row's normal class — never a name or a
+path — so a recorded run is recognised, and skipped or copied, whatever spec, profile or folder asks
+for it again. :func:`plan` resolves a spec's datasets and weights first.
 """
 
 from __future__ import annotations
@@ -25,11 +25,12 @@ from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
 from clue_ai.features.store import open_store
 from clue_ai.methods import Method, get_method
+from clue_ai.pipeline import ClassMap, binary_training_class
 from clue_ai.preprocess import NOISE_SEED, PreprocessConfig
 
 NOT_IDENTITY = frozenset({"spec_name", "variant", "profile", "dataset_path", "test_dataset_path"})
 """The fields of a run that name or locate it without deciding its result: left out of its hashes."""
-HASHED_WHEN_SET = frozenset({"noise_seed"})
+HASHED_WHEN_SET = frozenset({"noise_seed", "binary_normal"})
 """Fields added after runs were recorded: hashed only when set, so the runs that do not use them keep their identity."""
 
 
@@ -53,6 +54,7 @@ class RunConfig(BaseModel):
     test_dataset_path: str | None = None
     test_dataset_fingerprint: str | None = None
     class_map: dict[str, str] | None = None
+    binary_normal: str | None = None  # trained and scored on this class vs "failure" (clue_ai.pipeline); None: classes
     explain_class: str | None = None
     profile: str
 
@@ -81,16 +83,20 @@ def expand(
     classes: list[str],
     test_dataset: tuple[Path, str] | None = None,
     weights_of: Callable[[Method], dict[str, Any]] = lambda method: {},
+    scoring_classes: list[str] | None = None,
 ) -> list[RunConfig]:
     """The spec's runs under ``profile``: variants × seeds, parameters validated and completed with defaults.
 
     ``test_dataset`` is the (path, fingerprint) of a cross-dataset spec's test data; ``weights_of``
     resolves a configured method's pretrained weights (:meth:`Method.resolved_weights`), which are
     part of every run's identity: new checkpoints make the affected runs execute again.
+    ``scoring_classes`` are the classes the runs are scored on (a test dataset's; default ``classes``),
+    among which a detection spec's ``normal_class`` must be.
     """
     seeds = min(spec.seeds, profile.seeds) if profile.seeds else spec.seeds
     noise = profile.test_noise if profile.test_noise is not None and len(spec.test_noise) > 1 else spec.test_noise
     preprocess = PreprocessConfig(**spec.preprocess).model_dump(mode="json")
+    check_normal_class(spec, classes, scoring_classes or classes)
     explain = next((o.target_class for o in spec.outputs if o.kind == "gradcam"), None)
     if explain is not None and explain not in classes:
         raise ConfigError(f"spec {spec.name}: gradcam class {explain!r} is not one of the dataset's classes {classes}")
@@ -118,11 +124,31 @@ def expand(
                     test_dataset_path=str(test_dataset[0]) if test_dataset else None,
                     test_dataset_fingerprint=test_dataset[1] if test_dataset else None,
                     class_map=spec.class_map,
+                    binary_normal=spec.normal_class if variant.train_labels == "binary" else None,
                     explain_class=explain,
                     profile=profile_name,
                 )
             )
     return runs
+
+
+def check_normal_class(spec: ExperimentSpec, classes: list[str], scoring_classes: list[str]) -> None:
+    """A detection spec's ``normal_class`` is one of the classes its runs are scored on, and binary training finds
+    the training class it means; a :class:`ConfigError` names the spec's file and field otherwise."""
+    binary = any(v.train_labels == "binary" for v in spec.variants)
+    if spec.task != "detection" and not binary:
+        return
+    if spec.normal_class not in scoring_classes:
+        where = "the test_dataset's" if spec.test_dataset is not None else "the dataset's"
+        raise ConfigError(
+            f"{spec.origin}: normal_class: {spec.normal_class!r} is not one of the classes the runs are scored on "
+            f"({where} {scoring_classes})"
+        )
+    if binary:
+        try:
+            binary_training_class(spec.normal_class, classes, ClassMap(spec.class_map) if spec.class_map else None)
+        except ConfigError as error:
+            raise ConfigError(f"{spec.origin}: normal_class: {error}") from None
 
 
 def plan(
@@ -135,10 +161,11 @@ def plan(
     profile = profile or load_profile(options.profile)
     path = resolve_dataset(spec, profile, options, progress)
     dataset = Dataset.open(path)
-    test = None
+    test, scoring_classes = None, dataset.classes
     if spec.test_dataset is not None:
         test_path = resolve_dataset(spec, profile, options, progress, spec.test_dataset)
-        test = (test_path.resolve(), Dataset.open(test_path).fingerprint)
+        test_data = Dataset.open(test_path)
+        test, scoring_classes = (test_path.resolve(), test_data.fingerprint), test_data.classes
     store = open_store(options)
     return expand(
         spec,
@@ -149,7 +176,8 @@ def plan(
         dataset.classes,
         test,
         weights_of=lambda method: method.resolved_weights(store),
+        scoring_classes=scoring_classes,
     )
 
 
-__all__ = ["NOT_IDENTITY", "RunConfig", "expand", "plan"]
+__all__ = ["NOT_IDENTITY", "RunConfig", "check_normal_class", "expand", "plan"]

@@ -2,7 +2,54 @@
 
 from __future__ import annotations
 
+import csv
+import io
+from collections.abc import Iterator
+
+import numpy as np
+
+from clue_ai.metrics import detection_scores
+
 
 def noise_key(p: float) -> str:
     """The metric prefix of the scores at pixel-dropout level ``p``."""
     return f"noise_{p:.2f}"
+
+
+def detection_key(metric: str) -> str:
+    """The recorded name of a detection metric (``auroc`` → ``detection_auroc``)."""
+    return f"detection_{metric}"
+
+
+def prediction_rows(predictions_csv: bytes, noise_p: float | None = None) -> Iterator[dict[str, str]]:
+    """The rows of a run's ``predictions.csv`` (every noise level, or those at ``noise_p``)."""
+    for row in csv.DictReader(io.StringIO(predictions_csv.decode())):
+        if noise_p is None or abs(float(row["noise_p"]) - noise_p) <= 1e-9:
+            yield row
+
+
+def recorded_classes(predictions_csv: bytes) -> list[str]:
+    """The scoring classes of a run's ``predictions.csv``, in its columns' order (``p_<class>``)."""
+    header = predictions_csv.decode().splitlines()[0].split(",")
+    return [c.removeprefix("p_") for c in header if c.startswith("p_")]
+
+
+def failure_score(row: dict[str, str], normal: str) -> float:
+    """An episode's failure score: the summed probability of every scoring class but ``normal``."""
+    return sum(float(v) for k, v in row.items() if k.startswith("p_") and k != f"p_{normal}")
+
+
+def detection_metrics(predictions_csv: bytes, normal: str) -> dict[str, float]:
+    """A run's detection metrics from its ``predictions.csv``, as recorded in MLflow: the clean level's as
+    ``detection_<metric>``, every level's as ``noise_<p>/detection_<metric>``."""
+    by_level: dict[float, list[tuple[int, float]]] = {}
+    for row in prediction_rows(predictions_csv):
+        by_level.setdefault(float(row["noise_p"]), []).append((int(row["label"] != normal), failure_score(row, normal)))
+    metrics: dict[str, float] = {}
+    for p, pairs in by_level.items():
+        truth, score = (np.array(column) for column in zip(*pairs, strict=True))
+        scores = {detection_key(m): v for m, v in detection_scores(truth, score).items()}
+        if p == 0:
+            metrics.update(scores)
+        metrics.update({f"{noise_key(p)}/{name}": v for name, v in scores.items()})
+    return metrics

@@ -96,7 +96,10 @@ def run_specs(
             on_planned([run for *_, pending in planned for run in pending])
         for spec, runs, experiment_id, pending in planned:
             seeds = {label: sum(1 for r in runs if r.variant == label) for label in {r.variant for r in runs}}
-            dispatch = SpecDispatch(run_store, experiment_id, spec.name, base_tags, threads, options, result, seeds)
+            normal = spec.normal_class if spec.task == "detection" else None
+            dispatch = SpecDispatch(
+                run_store, experiment_id, spec.name, base_tags, threads, options, result, seeds, normal
+            )
             for run, error in dispatch.execute(pending, executor):
                 if error is not None:
                     result.failures.append(RunFailure(run, error))

@@ -21,11 +21,14 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError,
 
 from clue_ai.errors import ConfigError
 from clue_ai.methods import get_method, validate_params
+from clue_ai.pipeline import FAILURE
 from clue_ai.preprocess import PreprocessConfig
 
 SPEC_DIR = Path(__file__).parent / "specs"
 PROFILES_FILE = Path(__file__).parent / "profiles.yaml"
 METRICS = ("precision", "recall", "f1", "accuracy", "train_seconds", "train_seconds_per_epoch", "test_seconds")
+DETECTION_METRICS = ("failure_f1", "balanced_accuracy", "auroc")
+"""A ``task: detection`` table's metrics: normal vs failure, from each run's predictions (docs/benchmark.md)."""
 
 
 class _Strict(BaseModel):
@@ -38,6 +41,9 @@ class Variant(_Strict):
     label: str = Field(min_length=1)
     method: str | None = None  # defaults to the spec's method
     params: dict[str, Any] = Field(default_factory=dict)
+    # what the method is trained on: the dataset's classes, or `binary` (the spec's normal class against
+    # `failure`, every other class; train and test relabelled, the split unchanged). Detection specs only.
+    train_labels: Literal["classes", "binary"] = "classes"
 
 
 class Output(_Strict):
@@ -53,9 +59,9 @@ class Output(_Strict):
     @field_validator("metrics")
     @classmethod
     def _known_metrics(cls, metrics: list[str]) -> list[str]:
-        unknown = [m for m in metrics if m not in METRICS]
+        unknown = [m for m in metrics if m not in METRICS + DETECTION_METRICS]
         if unknown:
-            raise ValueError(f"unknown metrics {unknown}; choose from {list(METRICS)}")
+            raise ValueError(f"unknown metrics {unknown}; choose from {list(METRICS + DETECTION_METRICS)}")
         return metrics
 
 
@@ -83,8 +89,11 @@ class ExperimentSpec(_Strict):
     test_dataset: str | None = None  # cross-dataset: train on every episode of `dataset`, test on all of this one
     class_map: dict[str, str] | None = None  # model class -> test class ("*": every other), for test_dataset
     reference: str | None = None  # the variant every row is compared with (default: see reference_among)
+    task: Literal["identification", "detection"] = "identification"  # detection: normal vs failure, scored
+    normal_class: str = Field("SAFE", min_length=1)  # the scoring classes' success class (a test_dataset's own)
     variants: list[Variant] = Field(min_length=1)
     outputs: list[Output] = Field(default_factory=list)
+    _origin: str = PrivateAttr("")  # the file it was read from, for error messages (set by the loaders)
 
     @field_validator("test_noise")
     @classmethod
@@ -111,6 +120,43 @@ class ExperimentSpec(_Strict):
             raise ValueError(f"reference {self.reference!r} is not one of the variants {labels}")
         if self.class_map is not None and self.test_dataset is None:
             raise ValueError("class_map maps the model's classes onto a test_dataset's: give test_dataset too")
+        return self
+
+    @model_validator(mode="after")
+    def _task_fits_outputs(self) -> ExperimentSpec:
+        """A detection spec draws tables of detection metrics (its default); binary training is detection's."""
+        binary = [v.label for v in self.variants if v.train_labels == "binary"]
+        if self.task == "identification":
+            if binary:
+                raise ValueError(f"variants {binary} train on binary labels: only a spec with task: detection can")
+            for output in self.outputs:
+                detection = [m for m in output.metrics if m in DETECTION_METRICS]
+                if detection:
+                    raise ValueError(f"output {output.name!r}: metrics {detection} need task: detection")
+            return self
+        for output in self.outputs:
+            if output.kind != "table":
+                raise ValueError(f"output {output.name!r}: a task: detection spec renders kind: table only")
+            if "metrics" not in output.model_fields_set:
+                output.metrics = list(DETECTION_METRICS)
+            other = [m for m in output.metrics if m not in DETECTION_METRICS]
+            if other:
+                raise ValueError(
+                    f"output {output.name!r}: metrics {other} are identification's; "
+                    f"a task: detection table chooses from {list(DETECTION_METRICS)}"
+                )
+        if binary and self.normal_class == FAILURE:
+            raise ValueError(f"normal_class {FAILURE!r} is the name binary training gives every other class")
+        return self
+
+    @property
+    def origin(self) -> str:
+        """The spec in words, with its file when it was read from one: what to edit when a field is wrong."""
+        return self._origin or f"spec {self.name}"
+
+    def located(self, origin: str) -> ExperimentSpec:
+        """This spec, knowing where it was read from (set by the loaders)."""
+        self._origin = origin
         return self
 
     def method_of(self, variant: Variant) -> str:
@@ -263,7 +309,7 @@ def spec_problems(path: Path, profile: Profile | None = None) -> tuple[Experimen
     if not isinstance(raw, dict):
         return None, [f"{path}: a spec must be a mapping of fields"]
     try:
-        spec = ExperimentSpec(**raw)
+        spec = ExperimentSpec(**raw).located(f"spec file {path}")
     except ValidationError as error:
         return None, _format_errors(error, str(path)) + _variant_problems(path, _well_formed_part(raw), profile)
     problems = _variant_problems(path, spec, profile)
@@ -312,6 +358,7 @@ def load_spec(name_or_path: str | Path) -> ExperimentSpec:
 
 
 __all__ = [
+    "DETECTION_METRICS",
     "METRICS",
     "DatasetSource",
     "ExperimentSpec",

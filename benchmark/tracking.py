@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from functools import cached_property
 from pathlib import Path
@@ -181,16 +181,27 @@ class RunStore:
             found.setdefault(run.data.tags["config_hash"], run)
         return found
 
-    def copy_run(self, source: Any, experiment_id: str, parent_id: str, name: str, tags: Mapping[str, str]) -> str:
+    def copy_run(
+        self,
+        source: Any,
+        experiment_id: str,
+        parent_id: str,
+        name: str,
+        tags: Mapping[str, str],
+        more_metrics: Callable[[Mapping[str, bytes]], Mapping[str, float]] | None = None,
+    ) -> str:
         """Record an already finished run of the same config under another experiment: its params,
-        metrics and artifacts, tagged ``copied_from`` (identical configs give identical results)."""
+        metrics and artifacts, tagged ``copied_from`` (identical configs give identical results), and
+        ``more_metrics(artifacts)``: what the copying spec records that the source's did not (detection's)."""
         own = {k: v for k, v in source.data.tags.items() if not k.startswith("mlflow.") and k != "role"}
         with self.child_run(
             experiment_id, parent_id, name, {**own, **tags, "copied_from": source.info.run_id}
         ) as run_id:
-            self.log(run_id, params=source.data.params, metrics=source.data.metrics)
             names = [a.path for a in self.client.list_artifacts(source.info.run_id) if not a.is_dir]
-            self.log_files(run_id, {n: self.read_artifact(source.info.run_id, n) for n in names})
+            files = {n: self.read_artifact(source.info.run_id, n) for n in names}
+            extra = more_metrics(files) if more_metrics is not None else {}
+            self.log(run_id, params=source.data.params, metrics={**source.data.metrics, **extra})
+            self.log_files(run_id, files)
         return run_id
 
     def is_recorded(self, experiment_id: str, config_hash: str) -> bool:

@@ -1,8 +1,12 @@
-"""Scores as the paper reports them: weighted precision, recall and F1, with seed aggregation.
+"""Scores as the paper reports them: weighted precision, recall and F1, with seed aggregation; and failure detection's.
 
 Weighted averages weight each class by its support in the test set (scikit-learn's
 ``average="weighted"``); a class never predicted scores 0 precision rather than raising.
 Across seeds, results are reported as mean ± sample standard deviation (``ddof=1``).
+
+Detection (:func:`detection_scores`) scores each episode's *failure score* — the summed probability of
+every class but the normal one — against normal (0) / failure (1): the failure class's F1 and the
+balanced accuracy of the decision ``score ≥`` :data:`FAILURE_THRESHOLD`, and the AUROC of the score.
 """
 
 from __future__ import annotations
@@ -11,7 +15,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from sklearn.metrics import accuracy_score, confusion_matrix, precision_recall_fscore_support
+from sklearn.metrics import (
+    accuracy_score,
+    balanced_accuracy_score,
+    confusion_matrix,
+    f1_score,
+    precision_recall_fscore_support,
+    roc_auc_score,
+)
 
 from clue_ai.errors import ConfigError
 
@@ -63,6 +74,27 @@ def score(y_true: Sequence[str], y_pred: Sequence[str], classes: Sequence[str]) 
         per_class=per_class,
         confusion=confusion,
     )
+
+
+FAILURE_THRESHOLD = 0.5
+"""An episode is decided a failure when its failure score (1 − p(normal)) is at least this: the normal class's
+probability at most one half. A 7-class argmax may disagree (p(SAFE) = 0.4 with six anomalies at 0.1 each is
+argmax SAFE, but a failure here): detection asks whether anything went wrong, not which class won."""
+
+
+def detection_scores(failure: np.ndarray, score: np.ndarray) -> dict[str, float]:
+    """Failure-class F1, balanced accuracy (at :data:`FAILURE_THRESHOLD`) and AUROC of the failure ``score``
+    against the truth ``failure`` (1 = failure, 0 = normal); AUROC is NaN when only one of the two occurs."""
+    failure = np.asarray(failure, dtype=np.int64)
+    decided = (np.asarray(score) >= FAILURE_THRESHOLD).astype(np.int64)
+    both = len(np.unique(failure)) == 2
+    return {
+        "failure_f1": float(f1_score(failure, decided, pos_label=1, zero_division=0)),
+        "balanced_accuracy": float(balanced_accuracy_score(failure, decided))
+        if both
+        else float(np.mean(decided == failure)),
+        "auroc": float(roc_auc_score(failure, score)) if both else float("nan"),
+    }
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,9 @@ cross-validation folds), ``clue-ai train`` and ``clue-ai evaluate`` — so they 
   :class:`ClassMap` maps the model's classes onto another label set first (a model trained on the
   simulator's seven classes scored as SAFE-vs-anomaly on imported real recordings): each target
   class's probability is the sum of its model classes' probabilities.
+* **Binary labels** (``binary_normal``, a detection spec's binary-trained rows): the same split, then
+  every training and test episode whose label is not the normal class becomes :data:`FAILURE`
+  (:func:`binary_labels`); the method learns, and is scored on, ``[normal, "failure"]``.
 
 Timing: ``fit_seconds`` is the whole ``fit``; ``extract_seconds`` the part the feature store spent
 computing features not yet cached (the frozen backbone on frames, MFCCs on audio); ``train_seconds``
@@ -29,7 +32,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -42,6 +45,9 @@ from clue_ai.preprocess import PixelDropout, PreprocessConfig, with_pixel_dropou
 from clue_ai.splits import dataset_split
 
 log = logging.getLogger("clue_ai.pipeline")
+
+FAILURE = "failure"
+"""The one class binary training gives every episode that is not the normal class."""
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,26 @@ class ClassMap:
         for k, model_class in enumerate(model_classes):
             out[:, list(targets).index(self.target(model_class))] += proba[:, k]
         return out
+
+
+def binary_labels(episodes: Sequence[Episode], normal: str) -> list[Episode]:
+    """``episodes`` labelled ``normal`` or :data:`FAILURE` (every other label); the data themselves are shared."""
+    return [e if e.label == normal else replace(e, label=FAILURE) for e in episodes]
+
+
+def binary_training_class(normal: str, train_classes: Sequence[str], class_map: ClassMap | None) -> str:
+    """The training data's normal class for binary training: ``normal`` itself, or, when a class map scores the
+    model on another label set, the one training class that maps to ``normal``."""
+    if class_map is None:
+        found = [normal] if normal in train_classes else []
+    else:
+        found = [c for c in train_classes if class_map.target(c) == normal]
+    if len(found) != 1:
+        raise ConfigError(
+            f"binary training needs one training class that means {normal!r}; "
+            f"the training classes {list(train_classes)} give {found}"
+        )
+    return found[0]
 
 
 def check_classes(model_classes: Sequence[str], classes: Sequence[str], class_map: ClassMap | None) -> None:
@@ -169,9 +195,16 @@ class Pipeline:
                 advance()
         return episodes
 
-    def context(self, seed: int, report: Callable[[int, float], None] | None = None, validation=None) -> MethodContext:
+    def context(
+        self,
+        seed: int,
+        report: Callable[[int, float], None] | None = None,
+        validation=None,
+        classes: Sequence[str] | None = None,
+    ) -> MethodContext:
+        """What a method is handed; its ``classes`` the dataset's unless given (binary training's)."""
         return MethodContext(
-            classes=list(self.dataset.classes),
+            classes=list(classes if classes is not None else self.dataset.classes),
             seed=seed,
             device=self.device,
             features=self.features,
@@ -189,11 +222,12 @@ class Pipeline:
         seed: int,
         validation: Sequence[Episode] | None = None,
         report: Callable[[int, float], None] | None = None,
+        classes: Sequence[str] | None = None,
     ) -> FitTiming:
-        """Fit ``method`` on the clean ``train`` episodes."""
+        """Fit ``method`` on the clean ``train`` episodes (on ``classes``: default the dataset's)."""
         before = self._extracted()
         start = time.perf_counter()
-        method.fit(train, self.context(seed, report, validation))
+        method.fit(train, self.context(seed, report, validation, classes))
         return FitTiming(time.perf_counter() - start, self._extracted() - before)
 
     def evaluate(
@@ -247,16 +281,27 @@ class Pipeline:
         noise_levels: Sequence[float] = (0.0,),
         test_dataset: Dataset | None = None,
         class_map: ClassMap | None = None,
+        binary_normal: str | None = None,
     ) -> RunResult:
-        """Split (or take every episode of both datasets) → fit → evaluate at each noise level."""
+        """Split (or take every episode of both datasets) → fit → evaluate at each noise level.
+
+        ``binary_normal``: train and score on that class (of the scoring classes) against :data:`FAILURE`.
+        """
         if test_dataset is None:
             train_ids, test_ids = self.split(seed, test_size)
             source = self.dataset
         else:
             train_ids, test_ids, source = list(self.dataset.ids), list(test_dataset.ids), test_dataset
-        fit = self.fit(method, self.load(train_ids), seed)
+        train, train_classes, test_classes = self.load(train_ids), None, list(source.classes)
+        if binary_normal is not None:
+            train_normal = binary_training_class(binary_normal, self.dataset.classes, class_map)
+            train, train_classes = binary_labels(train, train_normal), [train_normal, FAILURE]
+            test_classes = [binary_normal, FAILURE]
+        fit = self.fit(method, train, seed, classes=train_classes)
         test = self.load(test_ids, source)
-        evaluations = self.evaluate(method, test, seed, noise_levels, class_map, source.classes)
+        if binary_normal is not None:
+            test = binary_labels(test, binary_normal)
+        evaluations = self.evaluate(method, test, seed, noise_levels, class_map, test_classes)
         return RunResult(method, train_ids, test_ids, fit, evaluations)
 
     def _extracted(self) -> float:

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from benchmark.records import noise_key
+from benchmark.records import detection_key, detection_metrics, noise_key, recorded_classes
 from benchmark.render.figures import (
     NoiseSeries,
     confusion_grid_png,
@@ -32,8 +32,24 @@ from benchmark.render.figures import (
     metric_bars_png,
     noise_bars_png,
 )
-from benchmark.render.stats import Predictions, chance_f1, parse_predictions, table_stats
-from benchmark.render.tables import Table, TableRow, significance_note, to_csv, to_latex, to_markdown
+from benchmark.render.stats import (
+    DETECTION,
+    Predictions,
+    chance_f1,
+    constant_failure,
+    parse_detection,
+    parse_predictions,
+    table_stats,
+)
+from benchmark.render.tables import (
+    Table,
+    TableRow,
+    detection_note,
+    significance_note,
+    to_csv,
+    to_latex,
+    to_markdown,
+)
 from benchmark.spec import ExperimentSpec, Output
 from benchmark.tracking import RunStore
 from clue_ai.metrics import MeanStd, aggregate, mean_confusion
@@ -130,18 +146,21 @@ class _Recorded:
         runs = self.grouped[label]
         return json.loads(runs[0].data.tags.get("test_noise", "[0.0]")) if runs else []
 
-    def predictions(self, label: str, noise_p: float = 0.0) -> Predictions:
-        """The row's test predictions at ``noise_p``, pooled over its seeds (from the runs' predictions.csv)."""
+    def predictions_csv(self, label: str) -> dict[int, bytes]:
+        """The row's runs' ``predictions.csv``, by seed (downloaded once)."""
         by_seed = {}
         for run in self.grouped[label]:
             if run.info.run_id not in self._csv:
                 self._csv[run.info.run_id] = self.run_store.read_artifact(run.info.run_id, "predictions.csv")
             by_seed[int(run.data.tags.get("seed", 0))] = self._csv[run.info.run_id]
+        return by_seed
+
+    def predictions(self, label: str, noise_p: float = 0.0) -> Predictions:
+        """The row's test predictions at ``noise_p``, pooled over its seeds (from the runs' predictions.csv)."""
+        by_seed = self.predictions_csv(label)
         if not by_seed:
             return Predictions((), np.zeros(0, np.int64), np.zeros(0, np.int64), 1)
-        header = next(iter(by_seed.values())).decode().splitlines()[0].split(",")
-        classes = [c.removeprefix("p_") for c in header if c.startswith("p_")]
-        return parse_predictions(by_seed, classes, noise_p)
+        return parse_predictions(by_seed, recorded_classes(next(iter(by_seed.values()))), noise_p)
 
     def figure(self, output: Output, content: bytes, caption: str) -> str:
         path = self.out / "figures" / f"{output.name}.png"
@@ -150,6 +169,8 @@ class _Recorded:
 
 
 def _render_table(rec: _Recorded, output: Output, labels: list[str]) -> str:
+    if rec.spec.task == "detection":
+        return _render_detection(rec, output, labels)
     reference, reason = rec.spec.reference_among(labels)
     statistics = table_stats({label: rec.predictions(label) for label in labels}, reference)
     rows = [
@@ -168,6 +189,42 @@ def _render_table(rec: _Recorded, output: Output, labels: list[str]) -> str:
     if TIMINGS & set(output.metrics):
         table += "\n" + timing_note([run for label in labels for run in rec.grouped[label]])
     return table
+
+
+def _render_detection(rec: _Recorded, output: Output, labels: list[str]) -> str:
+    """A ``task: detection`` table: every metric from the runs' predictions.csv — per seed for mean ± std (as
+    :func:`benchmark.records.detection_metrics` records them), pooled for the CI and the paired tests, each metric
+    its own Holm family."""
+    normal = rec.spec.normal_class
+    reference, reason = rec.spec.reference_among(labels)
+    csvs = {label: rec.predictions_csv(label) for label in labels}
+    pooled = {label: parse_detection(csvs[label], normal) for label in labels}
+    statistics = {metric: table_stats(pooled, reference, DETECTION[metric]) for metric in output.metrics}
+    rows = []
+    for label in labels:
+        per_seed = [detection_metrics(csvs[label][seed], normal) for seed in sorted(csvs[label])]
+        ours = aggregate([{m: run[detection_key(m)] for m in output.metrics} for run in per_seed]) if per_seed else {}
+        by_metric = {m: statistics[m][label] for m in output.metrics if label in statistics[m]}
+        row = TableRow(label, ours, {}, len(rec.grouped[label]), rec.seeds_expected(label), None, by_metric)
+        row.trained_on = _trained_on(rec.spec, label, csvs[label])
+        rows.append(row)
+    table = Table(output.name, rec.spec.title, output.metrics, rows, reason, normal_class=normal)
+    for row in rows:
+        row.stats = row.by_metric.get(table.headline)
+    truth = next((pooled[k].truth for k in (reference, *labels) if k in pooled and len(pooled[k])), np.zeros(0))
+    table.failure_share = float(np.mean(truth)) if len(truth) else float("nan")
+    text = _write_table(rec, table) + "\n" + detection_note(table, constant_failure(truth))
+    return text + weights_note(rec.grouped, labels)
+
+
+def _trained_on(spec: ExperimentSpec, label: str, csv_by_seed: dict[int, bytes]) -> str:
+    """What a detection row's model learnt: ``binary`` (normal vs failure) or its classes (``7 classes``)."""
+    variant = next(v for v in spec.variants if v.label == label)
+    if variant.train_labels == "binary":
+        return "binary"
+    if spec.class_map is not None or not csv_by_seed:  # the recorded classes are the test data's
+        return "classes"
+    return f"{len(recorded_classes(next(iter(csv_by_seed.values()))))} classes"
 
 
 def weights_note(grouped: dict[str, list], labels: Sequence[str]) -> str:

@@ -4,7 +4,8 @@ What is computed, with scipy.stats (nothing hand-rolled but the weighted F1 itse
 
 * **n** — the test predictions pooled over a row's seeds (seeds × test episodes).
 * **95 % CI** of the pooled weighted F1: a percentile bootstrap over the pooled predictions
-  (``scipy.stats.bootstrap``, paired truth/prediction resampling, 2 000 resamples, seeded).
+  (``scipy.stats.bootstrap``, paired truth/prediction resampling, 2 000 resamples, seeded; a detection
+  AUROC's over the resamples that hold both normal and failure episodes).
 * **Paired comparison with the reference row** (the spec's ``reference:``, by default its full
   CLUE-AI model or its first variant: :meth:`benchmark.spec.ExperimentSpec.reference_among`): the
   rows predicted the *same* episodes of the *same* seeds' splits, so each (seed, episode) is a pair.
@@ -20,17 +21,25 @@ What is computed, with scipy.stats (nothing hand-rolled but the weighted F1 itse
   the level Holm's first step tests at. Holm rejects whatever that Bonferroni level rejects, so a
   difference of the MDE is resolved with at least 80 % power whatever the other rows; a row that
   predicts every pair as the reference does has no variance to size it from (no MDE).
+
+The same machinery scores failure *detection* (a ``task: detection`` spec): a :class:`Statistic` of the
+pooled (truth, values) pairs plugs in — the weighted F1 of predicted classes by default, or a detection
+metric of the failure scores (:data:`DETECTION`: failure-class F1, balanced accuracy, AUROC, vectorised
+over resamples; AUROC by ranks, equal to scikit-learn's) — and every table metric is its own Holm family.
 """
 
 from __future__ import annotations
 
-import csv
-import io
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
+from typing import Any
 
 import numpy as np
 from scipy import stats
+
+from benchmark.records import failure_score, prediction_rows
+from clue_ai.metrics import FAILURE_THRESHOLD
 
 ALPHA = 0.05
 POWER = 0.8  # of the minimum detectable effect
@@ -44,8 +53,8 @@ class Predictions:
     """A row's clean test predictions pooled over seeds, keyed by (seed, episode)."""
 
     keys: tuple[tuple[int, str], ...]
-    truth: np.ndarray  # class indices
-    predicted: np.ndarray
+    truth: np.ndarray  # class indices (detection: 1 = failure, 0 = normal)
+    predicted: np.ndarray  # class indices (detection: failure scores)
     n_classes: int
 
     def __len__(self) -> int:
@@ -58,22 +67,41 @@ class Predictions:
         return (
             self.truth[shared],
             self.predicted[shared],
-            np.array([theirs[self.keys[k]] for k in shared], dtype=np.int64),
+            np.array([theirs[self.keys[k]] for k in shared], dtype=self.predicted.dtype),
         )
+
+
+def _pooled(
+    csv_by_seed: Mapping[int, bytes],
+    noise_p: float,
+    truth_of: Callable[[dict[str, str]], int],
+    value_of: Callable[[dict[str, str]], Any],
+    dtype: type,
+    n_classes: int,
+) -> Predictions:
+    keys, truth, values = [], [], []
+    for seed in sorted(csv_by_seed):
+        for row in prediction_rows(csv_by_seed[seed], noise_p):
+            keys.append((seed, row["episode"]))
+            truth.append(truth_of(row))
+            values.append(value_of(row))
+    return Predictions(tuple(keys), np.array(truth, dtype=np.int64), np.array(values, dtype=dtype), n_classes)
 
 
 def parse_predictions(csv_by_seed: Mapping[int, bytes], classes: Sequence[str], noise_p: float = 0.0) -> Predictions:
     """Pool the ``predictions.csv`` artifacts of a row's runs (seed → bytes) at one noise level."""
-    keys, truth, predicted = [], [], []
     index = {c: k for k, c in enumerate(classes)}
-    for seed in sorted(csv_by_seed):
-        for row in csv.DictReader(io.StringIO(csv_by_seed[seed].decode())):
-            if abs(float(row["noise_p"]) - noise_p) > 1e-9:
-                continue
-            keys.append((seed, row["episode"]))
-            truth.append(index[row["label"]])
-            predicted.append(index[row["predicted"]])
-    return Predictions(tuple(keys), np.array(truth, dtype=np.int64), np.array(predicted, dtype=np.int64), len(classes))
+    return _pooled(
+        csv_by_seed, noise_p, lambda r: index[r["label"]], lambda r: index[r["predicted"]], np.int64, len(classes)
+    )
+
+
+def parse_detection(csv_by_seed: Mapping[int, bytes], normal: str, noise_p: float = 0.0) -> Predictions:
+    """The same pooled rows as normal (0) / failure (1) truth and each episode's failure score
+    (:func:`benchmark.records.failure_score`: the summed probability of every class but ``normal``)."""
+    return _pooled(
+        csv_by_seed, noise_p, lambda r: int(r["label"] != normal), lambda r: failure_score(r, normal), np.float64, 2
+    )
 
 
 def weighted_f1(truth: np.ndarray, predicted: np.ndarray, n_classes: int) -> float:
@@ -97,25 +125,102 @@ def chance_f1(truth: np.ndarray, n_classes: int) -> float:
     return float((share * 2 * share / (1 + share * n_classes)).sum())
 
 
+def failure_f1(failure: np.ndarray, score: np.ndarray, axis: int = -1) -> np.ndarray:
+    """The failure class's F1 of the decision ``score ≥ FAILURE_THRESHOLD`` (0 without any failure decided or true),
+    along ``axis`` of batched arrays."""
+    decided, failure = score >= FAILURE_THRESHOLD, np.broadcast_to(failure.astype(bool), score.shape)
+    tp = np.sum(decided & failure, axis=axis)
+    wrong = np.sum(decided != failure, axis=axis)
+    return np.divide(2.0 * tp, 2 * tp + wrong, out=np.zeros(np.shape(tp)), where=2 * tp + wrong > 0)
+
+
+def balanced_accuracy(failure: np.ndarray, score: np.ndarray, axis: int = -1) -> np.ndarray:
+    """The mean of the failure and normal recalls of the decision (of the one present, when one is absent)."""
+    decided, failure = score >= FAILURE_THRESHOLD, np.broadcast_to(failure.astype(bool), score.shape)
+    recalls = []
+    for truth, decision in ((failure, decided), (~failure, ~decided)):
+        support = np.sum(truth, axis=axis)
+        recall = np.divide(
+            np.sum(truth & decision, axis=axis), support, out=np.zeros(np.shape(support)), where=support > 0
+        )
+        recalls.append((recall, support > 0))
+    (tpr, has_failure), (tnr, has_normal) = recalls
+    return (tpr * has_failure + tnr * has_normal) / (has_failure.astype(int) + has_normal)
+
+
+def auroc(failure: np.ndarray, score: np.ndarray, axis: int = -1) -> np.ndarray:
+    """The area under the ROC curve of ``score`` (ties count one half: the Mann–Whitney U over n₁n₀), by ranks;
+    NaN when only one of normal and failure occurs."""
+    failure = np.broadcast_to(failure.astype(bool), score.shape)
+    ranks = stats.rankdata(score, axis=axis)
+    positives = np.sum(failure, axis=axis)
+    negatives = np.shape(score)[axis] - positives
+    u = np.sum(ranks * failure, axis=axis) - positives * (positives + 1) / 2
+    pairs = positives * negatives
+    return np.divide(u, pairs, out=np.full(np.shape(u), np.nan), where=pairs > 0)
+
+
+@dataclass(frozen=True)
+class Statistic:
+    """What a table row is scored by, of its pooled (truth, values) pairs.
+
+    ``function(truth, values)`` gives the value; with ``vectorized`` it takes ``axis`` and batched arrays
+    (scipy's resamples along the leading axes), which the bootstrap and the permutation test use.
+    """
+
+    function: Callable[..., Any]
+    vectorized: bool = False
+
+    def __call__(self, truth: np.ndarray, values: np.ndarray) -> float:
+        return float(self.function(truth, values))
+
+
+def identification(n_classes: int) -> Statistic:
+    """The weighted F1 of predicted classes (an identification table's)."""
+    return Statistic(partial(weighted_f1, n_classes=n_classes))
+
+
+DETECTION = {
+    "failure_f1": Statistic(failure_f1, vectorized=True),
+    "balanced_accuracy": Statistic(balanced_accuracy, vectorized=True),
+    "auroc": Statistic(auroc, vectorized=True),
+}
+"""A detection table's statistics of (failure truth, failure score), by metric name."""
+
+
+def constant_failure(truth: np.ndarray) -> dict[str, float]:
+    """What predicting "failure" for every episode scores on the normal (0) / failure (1) ``truth``: failure F1
+    ``2 s / (1 + s)`` for a failure share ``s`` (precision ``s``, recall 1), balanced accuracy and AUROC ½."""
+    share = float(np.mean(truth)) if len(truth) else float("nan")
+    return {"failure_f1": 2 * share / (1 + share), "balanced_accuracy": 0.5, "auroc": 0.5}
+
+
 def f1_interval(predictions: Predictions) -> tuple[float, float, float]:
     """(pooled F1, CI low, CI high); a degenerate sample gives a zero-width interval."""
-    point = weighted_f1(predictions.truth, predictions.predicted, predictions.n_classes)
+    return interval(predictions)
+
+
+def interval(predictions: Predictions, statistic: Statistic | None = None) -> tuple[float, float, float]:
+    """(pooled statistic, CI low, CI high), by default the weighted F1; a degenerate sample gives a zero-width
+    interval."""
+    statistic = statistic or identification(predictions.n_classes)
+    point = statistic(predictions.truth, predictions.predicted)
     if len(predictions) < 2:
         return point, point, point
-
-    def statistic(truth: np.ndarray, predicted: np.ndarray) -> float:
-        return weighted_f1(truth, predicted, predictions.n_classes)
-
     result = stats.bootstrap(
         (predictions.truth, predictions.predicted),
-        statistic,
+        statistic.function,
         paired=True,
-        vectorized=False,
+        vectorized=statistic.vectorized,
         n_resamples=BOOTSTRAP_RESAMPLES,
         method="percentile",
         rng=np.random.default_rng(SEED),
     )
     low, high = result.confidence_interval
+    if np.isnan(low) and np.isfinite(result.bootstrap_distribution).any():
+        # AUROC is undefined on a resample without a normal (or failure) episode: the interval is that of the
+        # resamples holding both (the same percentiles of the rest; a weighted F1 is never NaN)
+        low, high = np.nanpercentile(result.bootstrap_distribution, [50 * ALPHA, 100 - 50 * ALPHA])
     return point, float(low), float(high)
 
 
@@ -123,29 +228,31 @@ def f1_interval(predictions: Predictions) -> tuple[float, float, float]:
 class PairedTest:
     """A row against the reference over the (seed, episode) pairs both predicted."""
 
-    delta: float  # pooled F1 row − reference
+    delta: float  # pooled statistic (F1) row − reference
     p: float  # two-sided
     pairs: int
     se: float  # the difference's standard error under no difference (its permutation distribution's SD)
 
 
-def paired_test(row: Predictions, reference: Predictions) -> PairedTest:
-    """The approximate-randomisation test of the F1 difference row − reference (see the module docstring)."""
+def paired_test(row: Predictions, reference: Predictions, statistic: Statistic | None = None) -> PairedTest:
+    """The approximate-randomisation test of the difference row − reference in the statistic (by default the
+    weighted F1; see the module docstring)."""
+    statistic = statistic or identification(row.n_classes)
     truth, ours, theirs = row.aligned(reference)
     if len(truth) == 0:
         return PairedTest(float("nan"), float("nan"), 0, float("nan"))
-    difference = weighted_f1(truth, ours, row.n_classes) - weighted_f1(truth, theirs, row.n_classes)
+    difference = statistic(truth, ours) - statistic(truth, theirs)
     if np.array_equal(ours, theirs):
         return PairedTest(difference, 1.0, len(truth), 0.0)
 
-    def statistic(a: np.ndarray, b: np.ndarray) -> float:
-        return weighted_f1(truth, a, row.n_classes) - weighted_f1(truth, b, row.n_classes)
+    def swapped(a: np.ndarray, b: np.ndarray, **axis: int) -> Any:
+        return statistic.function(truth, a, **axis) - statistic.function(truth, b, **axis)
 
     result = stats.permutation_test(
         (ours, theirs),
-        statistic,
+        swapped,
         permutation_type="samples",
-        vectorized=False,
+        vectorized=statistic.vectorized,
         n_resamples=PERMUTATION_RESAMPLES,
         alternative="two-sided",
         rng=np.random.default_rng(SEED),
@@ -174,17 +281,17 @@ def holm(p_values: Sequence[float]) -> list[float]:
 
 @dataclass(frozen=True)
 class RowStats:
-    """What the tables print beside mean ± std: pooled F1 with its CI, n, and the paired comparison."""
+    """What the tables print beside mean ± std: the pooled statistic (F1) with its CI, n, and the paired comparison."""
 
     n: int
-    f1: float
+    value: float  # the pooled statistic (0..1)
     ci_low: float
     ci_high: float
     is_reference: bool = False
-    delta: float = float("nan")  # F1 row − reference (pooled, 0..1)
+    delta: float = float("nan")  # row − reference (pooled, 0..1)
     p: float = float("nan")
     p_holm: float = float("nan")
-    mde: float = float("nan")  # the smallest F1 difference these pairs resolve (0..1; module docstring)
+    mde: float = float("nan")  # the smallest difference these pairs resolve (0..1; module docstring)
 
     @property
     def verdict(self) -> str:
@@ -197,17 +304,20 @@ class RowStats:
         return "better" if self.delta > 0 else "worse"
 
 
-def table_stats(rows: Mapping[str, Predictions], reference: str | None) -> dict[str, RowStats]:
-    """Every row's statistics; the paired tests against ``reference`` are Holm-corrected together."""
+def table_stats(
+    rows: Mapping[str, Predictions], reference: str | None, statistic: Statistic | None = None
+) -> dict[str, RowStats]:
+    """Every row's statistics (by default of the weighted F1); the paired tests against ``reference`` are
+    Holm-corrected together."""
     out: dict[str, RowStats] = {}
     tests: dict[str, PairedTest] = {}
     for label, predictions in rows.items():
         if len(predictions) == 0:
             continue
-        f1, low, high = f1_interval(predictions)
-        out[label] = RowStats(len(predictions), f1, low, high, is_reference=label == reference)
+        value, low, high = interval(predictions, statistic)
+        out[label] = RowStats(len(predictions), value, low, high, is_reference=label == reference)
         if reference in rows and label != reference and len(rows[reference]):
-            tests[label] = paired_test(predictions, rows[reference])
+            tests[label] = paired_test(predictions, rows[reference], statistic)
     adjusted = dict(zip(tests, holm([t.p for t in tests.values()]), strict=True))
     family_alpha = ALPHA / max(1, sum(not np.isnan(t.p) for t in tests.values()))  # Holm's first, strictest step
     for label, test in tests.items():
