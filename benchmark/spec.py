@@ -168,13 +168,15 @@ class ExperimentSpec(_Strict):
 
         The spec's ``reference:`` key when it has one (no reason: the spec says it); else the first
         variant among ``labels`` whose method is a natural reference (the framework's own model:
-        :attr:`clue_ai.methods.Method.natural_reference`) run without overrides; else the first of ``labels``.
+        :attr:`clue_ai.methods.Method.natural_reference`) run without overrides (on the dataset's classes); else
+        the first of ``labels``.
         """
         if self.reference is not None:
             return self.reference, None
         for variant in self.variants:
             method = self.method_of(variant)
-            if variant.label in labels and not variant.params and get_method(method).natural_reference:
+            plain = not variant.params and variant.train_labels == "classes"
+            if variant.label in labels and plain and get_method(method).natural_reference:
                 return variant.label, f"reference: the first {method} variant without overrides"
         return labels[0], "reference: the first variant"
 

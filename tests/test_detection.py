@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import yaml
 from click.testing import CliRunner
-from pydantic import BaseModel, ConfigDict
 from sklearn.metrics import balanced_accuracy_score, f1_score, roc_auc_score
 
 from benchmark.plan import expand
@@ -21,10 +20,10 @@ from benchmark.tracking import RunStore
 from clue_ai.cli import main
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
-from clue_ai.methods import Method
 from clue_ai.metrics import MeanStd, detection_scores
 from clue_ai.pipeline import FAILURE, Pipeline, binary_labels
 from tests.conftest import make_episode, write_dataset
+from tests.test_check_method import _Pixels
 from tests.test_runner import _args, _seed_runs, tiny_setup  # noqa: F401 (tiny_setup: the module's fixture)
 
 CLASSES = ["SAFE", "LOC", "DIS", "EUA", "OTA", "SPC", "FCA"]
@@ -126,23 +125,12 @@ def test_the_detection_spec_reuses_the_comparative_runs_under_the_quick_profile(
     assert len(detection["CLUE-AI (binary)"]) == 3
 
 
-class _Seen(Method):
-    """Remembers the classes and labels it was trained on; predicts each episode's training class, if seen."""
-
-    name = "test-seen"
-
-    class Params(BaseModel):
-        model_config = ConfigDict(extra="forbid")
-
-    @property
-    def modalities(self) -> tuple[str, ...]:
-        return ()
+class _Seen(_Pixels):
+    """The frame-colour method, remembering the labels it was trained on."""
 
     def _fit(self, train, ctx) -> None:
         self.labels_ = {e.id: e.label for e in train}
-
-    def _predict_proba(self, episodes, ctx) -> np.ndarray:
-        return np.full((len(episodes), len(ctx.classes)), 1 / len(ctx.classes))
+        super()._fit(train, ctx)
 
 
 def test_binary_labels_relabel_train_and_test_once_at_the_pipeline(tmp_path):
