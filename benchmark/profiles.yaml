@@ -43,7 +43,7 @@ quick:
     # batches of 8: one fit on 35 sim-quick episodes + predicting 35 takes about 35 s on one thread
     # (docs/baselines.md gives the measurement and its F1).
     fino-net: {image_size: 48, channels: [16, 32, 32], dense: 128, audio_filters: 32, epochs: 20, lr: 0.002,
-               batch_size: 8}
+               batch_size: 8, class_weight: balanced}
     ipca-hmm: {audio_params: {epochs: 12, lr: 0.001, batch_size: 4}}
   datasets:
     default: {path: sim-quick, simulate: {per_class: 10, seed: 0, width: 320, height: 240}}
