@@ -279,7 +279,7 @@ def test_meta_records_scene_parameters(sim_dataset: Dataset) -> None:
     meta = json.loads((sim_dataset.root / sim_dataset.ids[0] / "meta.json").read_text())["meta"]
     assert {"scene", "physics", "robot", "outcome", "seed"} <= set(meta)
     assert meta["scene"]["tablecloth"] in ("light-grey", "white", "teal")
-    assert meta["scene"]["objects_at_t0"] == len(meta["scene"]["objects"]) >= 6
+    assert meta["scene"]["objects_at_t0"] == len(meta["scene"]["objects"]) >= 4
 
 
 def test_an_episode_the_physics_cannot_produce_is_a_clear_error_and_the_others_are_kept(

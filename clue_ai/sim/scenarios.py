@@ -283,10 +283,18 @@ def _distractors(world: World, rng, layout: Layout, count: int) -> None:
 
 
 def _fill_distractors(world: World, rng, layout: Layout) -> None:
-    """Distractors up to a total object count drawn from one distribution for every class, so the number of
-    objects at t=0 says nothing about the class."""
-    present = sum(1 for info in world.bodies.values() if info.kind in ("object", "container", "distractor"))
-    total = int(rng.integers(6, 10))
+    """Distractors up to a total of 4–6 objects on the table, drawn from one distribution for every class, so the
+    clutter says nothing about the class. A container's contents (:func:`_heap`: a full heap is FCA's visible
+    cause) are not counted: a full container does not thin the clutter around it.
+
+    (Before 2026-12-18 the total was 6–9 and counted the contents: the pretrained vision probe read 65.7 and 54.9 on
+    two 249-episode draws, and FCA scenes, with 5–6 blocks in the container, had the fewest distractors.)"""
+    present = sum(
+        1
+        for info in world.bodies.values()
+        if info.kind in ("object", "container", "distractor") and not info.name.startswith("content")
+    )
+    total = int(rng.integers(4, 7))
     _distractors(world, rng, layout, max(1, total - present))
 
 
