@@ -183,7 +183,9 @@ def project(costs: dict, paper_runs: list, simulation_per_episode: float, render
 
 
 def paper_runs(dataset: Path) -> list:
-    """Every run of the whole paper profile (its configs, on ``dataset``'s classes; only counted)."""
+    """Every run of the whole paper profile (its configs, on ``dataset``'s classes; only counted). An optional spec
+    whose data the profile does not configure (``sim2real``'s real recordings) would not run: it is not counted."""
+    from benchmark.datasets import unconfigured
     from benchmark.plan import expand
     from benchmark.spec import load_profile, load_spec, suite_specs
     from clue_ai.data import Dataset
@@ -191,8 +193,9 @@ def paper_runs(dataset: Path) -> list:
     data = Dataset.open(dataset)
     profile = load_profile("paper")
     runs = []
-    for name in suite_specs():
-        runs += expand(load_spec(name), "paper", profile, dataset, "paper", data.classes)
+    for spec in (load_spec(name) for name in suite_specs()):
+        if unconfigured(spec, profile) is None:
+            runs += expand(spec, "paper", profile, dataset, "paper", data.classes)
     return runs
 
 
