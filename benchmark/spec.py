@@ -24,6 +24,7 @@ from clue_ai.errors import ConfigError
 from clue_ai.methods import get_method, validate_params
 from clue_ai.pipeline import FAILURE
 from clue_ai.preprocess import PreprocessConfig
+from clue_ai.settings import parse_assignment
 
 SPEC_DIR = Path(__file__).parent / "specs"
 PROFILES_FILE = Path(__file__).parent / "profiles.yaml"
@@ -296,14 +297,10 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
     ``datasets.real=PATH`` (a dataset given as a string is its ``path``). Values parse as YAML."""
     out = copy.deepcopy(dict(raw))
     for item in overrides:
-        key, sep, text = item.partition("=")
+        key, value = parse_assignment(item)
         parts = key.split(".")
-        if not sep or not all(parts):
+        if not all(parts):
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE, the key dotted into the profile's fields")
-        try:
-            value = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            raise ConfigError(f"--set {item!r}: the value is not valid YAML ({error})") from None
         if parts[0] == "datasets" and len(parts) == 2 and isinstance(value, str):
             value = {"path": value}
         node = out

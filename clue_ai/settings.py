@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import click
+import yaml
 
 DEFAULT_DB = "mlflow.db"
 DEFAULT_ARTIFACTS = "mlartifacts"
@@ -53,6 +54,20 @@ def setting(default: Any = dataclasses.MISSING, *, help: str, factory: Callable[
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
+
+
+def parse_assignment(item: str) -> tuple[str, Any]:
+    """A ``--set KEY=VALUE`` option's key and its value read as YAML (a scalar or a flow list/mapping); a
+    :class:`~clue_ai.errors.ConfigError` naming the option otherwise."""
+    from clue_ai.errors import ConfigError
+
+    key, sep, text = item.partition("=")
+    if not sep or not key:
+        raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
+    try:
+        return key, yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ConfigError(f"--set {item!r}: value is not valid YAML ({error})") from None
 
 
 def cli_options(settings_type: type, *names: str) -> Callable[[Callable], Callable]:

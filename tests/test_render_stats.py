@@ -12,8 +12,8 @@ from benchmark.render.report import timing_note
 from benchmark.render.stats import (
     Predictions,
     chance_f1,
-    f1_interval,
     holm,
+    interval,
     minimum_detectable_effect,
     paired_test,
     parse_predictions,
@@ -31,7 +31,7 @@ def _rows(accuracy: float, seed: int, n: int = 120, classes: int = 7) -> Predict
 
 def test_weighted_f1_is_scikit_learns():
     rows = _rows(0.5, seed=3)
-    point, low, high = f1_interval(rows)
+    point, low, high = interval(rows)
     assert point == pytest.approx(f1_score(rows.truth, rows.predicted, average="weighted"))
     assert low < point < high and high - low < 0.3
 

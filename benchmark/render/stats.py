@@ -195,11 +195,6 @@ def constant_failure(truth: np.ndarray) -> dict[str, float]:
     return {"failure_f1": 2 * share / (1 + share), "balanced_accuracy": 0.5, "auroc": 0.5}
 
 
-def f1_interval(predictions: Predictions) -> tuple[float, float, float]:
-    """(pooled F1, CI low, CI high); a degenerate sample gives a zero-width interval."""
-    return interval(predictions)
-
-
 def interval(predictions: Predictions, statistic: Statistic | None = None) -> tuple[float, float, float]:
     """(pooled statistic, CI low, CI high), by default the weighted F1; a degenerate sample gives a zero-width
     interval."""

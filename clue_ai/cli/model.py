@@ -19,7 +19,7 @@ from rich.table import Table
 from clue_ai.cli.common import progress_bar, state
 from clue_ai.errors import ConfigError
 from clue_ai.methods.errors import method_errors
-from clue_ai.settings import Resources, cli_options
+from clue_ai.settings import Resources, cli_options, parse_assignment
 
 
 def parse_settings(config_file: Path | None, overrides: Sequence[str]) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -41,13 +41,7 @@ def parse_settings(config_file: Path | None, overrides: Sequence[str]) -> tuple[
     if not isinstance(preprocess, dict):
         raise ConfigError("preprocess: must be a mapping of preprocessing settings")
     for item in overrides:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError as error:
-            raise ConfigError(f"--set {item!r}: value is not valid YAML ({error})") from None
+        key, value = parse_assignment(item)
         if key.startswith("preprocess."):
             preprocess[key.removeprefix("preprocess.")] = value
         else:
