@@ -6,10 +6,13 @@ step, one optimiser call. Fitting M seeds (or M folds) one after another pays th
 :func:`train_stacked` pays it once for M models whose parameters carry a leading model dimension.
 
 **What is stacked.** The recurrence (:class:`~clue_ai.cluenet.network.Recurrent`: the input
-projection as one ``baddbmm`` over ``[M, B·T, D]``, ``h W_hh^T`` as one ``baddbmm`` per time step,
-the gates elementwise on ``[M, B, ·]``), the frame attention and its dense layer, the audio and
-gripper stages' dense layers, the fusion head, the loss and one fused Adam over every parameter
-(Adam is elementwise, so one optimiser equals M; hence one learning rate for all).
+projection over ``[M, B·T, D]``, ``h W_hh^T`` per time step, the gates elementwise on
+``[M, B, ·]``), the frame attention and its dense layer, the audio and gripper stages' dense
+layers, the fusion head, the loss and one fused Adam over every parameter (Adam is elementwise, so
+one optimiser equals M; hence one learning rate for all). The dense layers run through
+:class:`_StackedLinear`: ``bmm`` for small weights, but M ``addmm``/``mm`` for the input
+projection's large weight, where this CPU's ``bmm`` measured 2–3× slower than ``mm`` (its class
+docstring has the numbers).
 
 **What is not.** The audio and gripper *convolutions* run per model, on each model's own real rows,
 with each net's own conv parameters (trained in place): a grouped convolution (``groups=M``)
@@ -40,11 +43,13 @@ it), to float tolerance:
   rows); the objective is their sum, so each model's gradients are its own loss's.
 
 "Float tolerance": the stacked GEMMs block and sum differently from the single fit's, so values
-agree to rounding, and over long training rounding can grow (Adam divides by ``sqrt(v)``, which
-amplifies relative differences of small gradients), so the benchmark compares decisions. Measured
-on the test's small problem (25 episodes, hidden 16, lr 3e-3): after 3 epochs parameters agree
-within rtol 1e-4/atol 1e-5 and probabilities within 1e-5; after 30 epochs every prediction's
-argmax is the same and probabilities agree within 1e-4 (tests/test_stacked_training.py).
+agree to rounding (one step's gradients within rtol 1e-5/atol 1e-7), and over long training
+rounding can grow (Adam divides by ``sqrt(v)``, which turns the rounding of a gradient that nearly
+cancels into a sizeable fraction of a step), so the benchmark compares decisions. Measured on the
+test's small problem (25–28 episodes, hidden 16, batch 4): at lr 1e-3 parameters agree within
+2e-7 after 3 epochs and 7e-7 after 30, probabilities within 1.1e-6; at lr 3e-3 one parameter in
+24 576 is 3e-5 off after 3 epochs, 1.4e-4 after 30, probabilities within 3.3e-5, and every
+held-out argmax is the same (tests/test_stacked_training.py).
 
 Only the CPU is supported: on CUDA the single fit draws its masks from the CUDA generator
 (and ``nn.Dropout`` takes the fused kernel), which ``rng_states`` do not describe.
@@ -152,9 +157,51 @@ def _deterministic() -> Iterator[None]:
         torch.utils.deterministic.fill_uninitialized_memory = previous_fill
 
 
+LOOP_NUMEL = 1 << 20
+"""A stacked weight of at least this many elements per model runs as M ``addmm``/``mm``, not ``bmm``."""
+
+
+class _StackedLinear(torch.autograd.Function):
+    """``x W_m^T + b_m`` for every model m, its weight gradient computed in the weight's own layout.
+
+    Autograd's ``bmm`` backward computes the gradient of ``W^T`` (``x^T g``, ``[M, in, out]``) and
+    transposes it, a transposing copy into the parameter's layout each step. And on this CPU (one
+    thread) ``bmm`` is the slower kernel for large weights: at the LSTM's input projection
+    (24 rows, 1280 → 1024, M = 10) ``bmm(g^T, x)`` took 26 ms against 8 ms for ten ``mm`` (forward
+    12.8 ms against 10.7 ms), while for small weights (≤ 3072 × 64) ``bmm`` was 10–20 % faster and at
+    the classifier (256 → 7) 10× faster. So weights of :data:`LOOP_NUMEL` elements or more loop.
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(x, weight)
+        ctx.bias_rows = bias.dim() == 3
+        ctx.loop = weight[0].numel() >= LOOP_NUMEL
+        bias = bias if ctx.bias_rows else bias[:, None, :]
+        if not ctx.loop:
+            return torch.baddbmm(bias, x, weight.mT)
+        out = x.new_empty(x.shape[0], x.shape[1], weight.shape[1])
+        for m in range(x.shape[0]):
+            torch.addmm(bias[m], x[m], weight[m].T, out=out[m])
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+        x, weight = ctx.saved_tensors
+        if ctx.loop:
+            grad_weight = torch.empty_like(weight)
+            for m in range(x.shape[0]):
+                torch.mm(grad[m].T, x[m], out=grad_weight[m])
+        else:
+            grad_weight = torch.bmm(grad.mT, x)
+        grad_x = torch.bmm(grad, weight) if ctx.needs_input_grad[0] else None
+        return grad_x, grad_weight, grad if ctx.bias_rows else grad.sum(dim=1)
+
+
 def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-    """``x`` ``[M, B, in]`` through M dense layers (``weight`` ``[M, out, in]``, ``bias`` ``[M, out]``)."""
-    return torch.baddbmm(bias[:, None, :], x, weight.transpose(1, 2))
+    """``x`` ``[M, B, in]`` through M dense layers (``weight`` ``[M, out, in]``, ``bias`` ``[M, out]`` or
+    ``[M, B, out]``)."""
+    return _StackedLinear.apply(x, weight, bias)
 
 
 def _pad_rows(values: list[torch.Tensor], rows: int) -> torch.Tensor:
@@ -256,13 +303,13 @@ class _Stack:
         else:
             flat = _linear(x.reshape(models, rows * steps, dim), p["visual.recurrent.weight_ih"], bias)
             projected = flat.reshape(models, rows, steps, -1)
-        projected = projected.transpose(1, 2).contiguous()  # [M, T, B, G]: one contiguous slice per step
-        weight_hh = p["visual.recurrent.weight_hh"].transpose(1, 2)
+        projected = projected.transpose(1, 2).unbind(1)  # per step [M, B, G]; unbind's backward stacks once
+        weight_hh = p["visual.recurrent.weight_hh"]
         h = x.new_zeros(models, rows, rec.hidden_size)
         c = x.new_zeros(models, rows, rec.hidden_size)
         outputs = []
         for t in range(steps):
-            gates = torch.baddbmm(projected[:, t], h, weight_hh)
+            gates = _linear(h, weight_hh, projected[t])
             now = real[:, :, t, None]
             if rec.cell == "lstm":
                 i, f, g, o = gates.chunk(4, dim=2)
