@@ -18,9 +18,11 @@ docstring has the numbers).
 with each net's own conv parameters (trained in place): a grouped convolution (``groups=M``)
 measured 0.7–0.86× the speed of M separate ones on the development CPU. With
 ``projection="bf16"`` the input projection also runs per model, as ``Recurrent`` runs it
-(``F.linear`` on the real frames under bf16 autocast): a bf16 ``baddbmm`` rounds differently (the
-bias added after the bf16 rounding of the product), which is a whole bf16 ulp, not float
-rounding. Dropout masks are drawn per model (below), as cheap as in the single fit.
+(``F.linear`` on the real frames under bf16 autocast), so that its bf16 rounding is the single
+fit's (a bf16 ``baddbmm`` may round the product and the bias differently, a bf16 ulp rather than
+fp32 rounding; not measured). Its weight is then used as M slices of the stacked tensor, whose
+backward costs M full-size zero fills: not timed at large ``D``. Dropout masks are drawn per model
+(below), as cheap as in the single fit.
 
 **Equivalence contract.** Each net ends as :func:`~clue_ai.cluenet.training.train` leaves it when
 fitted alone (inside :func:`~clue_ai.cluenet.training.seeded`, after building and standardising
