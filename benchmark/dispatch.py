@@ -16,13 +16,14 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from benchmark.execute import RunEnv, execute_run
+from benchmark.execute import RunEnv, execute_runs
 from benchmark.executors import RunExecutor
 from benchmark.plan import RunConfig
 from benchmark.records import detection_metrics
 from benchmark.settings import BenchOptions
 from benchmark.tracking import RunStore
 from clue_ai.features.backbones import random_fallback_warnings
+from clue_ai.methods import get_method
 
 
 @dataclass
@@ -50,40 +51,58 @@ class SpecDispatch:
     seeds_planned: dict[str, int] = field(default_factory=dict)  # by variant: what the renderer expects
     normal_class: str | None = None  # a detection spec's: every run it records, executed or copied, carries
     # its detection metrics (the source of a copy, e.g. the comparative spec's, did not record them)
+    fit_together: int = 1  # the profile's: seeds of one variant executed as one batch (see execute)
     parents: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.elsewhere = self.run_store.finished_by_hash()
 
     def execute(self, pending: list[RunConfig], executor: RunExecutor) -> Iterator[tuple[RunConfig, str | None]]:
-        """Yield ``(run, error-or-None)`` for every pending run, at most ``executor.capacity`` in flight."""
+        """Yield ``(run, error-or-None)`` for every pending run, at most ``executor.capacity`` batches in flight.
+
+        A batch is one run, or up to ``fit_together`` seeds of one variant whose method trains models together
+        (:meth:`~clue_ai.methods.Method.trains_together`), executed as one task (:func:`execute_runs`)."""
         claims = self.run_store.claims
         queue = list(pending)
-        in_flight: dict[Future, tuple[RunConfig, str]] = {}
+        in_flight: dict[Future, list[tuple[RunConfig, str]]] = {}
         while queue or in_flight:
             while queue and len(in_flight) < executor.capacity:
-                run = queue.pop(0)
-                claim = claims.acquire(self.experiment_id, run.config_hash)
-                if claim is None:  # another live process is on it
-                    self.counts.claimed_elsewhere += 1
-                    yield run, None
-                    continue
-                env = self._prepare(run)
-                if env is None:  # recorded meanwhile, or copied from another spec
-                    claims.release(claim)
-                    yield run, None
-                    continue
-                in_flight[executor.submit(execute_run, run, env)] = (run, claim)
+                batch = []
+                for run in self._next_batch(queue):
+                    claim = claims.acquire(self.experiment_id, run.config_hash)
+                    if claim is None:  # another live process is on it
+                        self.counts.claimed_elsewhere += 1
+                        yield run, None
+                        continue
+                    env = self._prepare(run)
+                    if env is None:  # recorded meanwhile, or copied from another spec
+                        claims.release(claim)
+                        yield run, None
+                        continue
+                    batch.append((run, claim, env))
+                if batch:
+                    runs, envs = [r for r, _, _ in batch], [e for _, _, e in batch]
+                    in_flight[executor.submit(execute_runs, runs, envs)] = [(r, c) for r, c, _ in batch]
             if not in_flight:
                 continue
             finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
             for future in finished:
-                run, claim = in_flight.pop(future)
-                claims.release(claim)
                 error = future.exception()
-                if error is None:
-                    self.counts.executed += 1
-                yield run, None if error is None else f"{type(error).__name__}: {error}"
+                for run, claim in in_flight.pop(future):
+                    claims.release(claim)
+                    if error is None:
+                        self.counts.executed += 1
+                    yield run, None if error is None else f"{type(error).__name__}: {error}"
+
+    def _next_batch(self, queue: list[RunConfig]) -> list[RunConfig]:
+        """Take the next run off ``queue``, with the later seeds of its variant when they are fitted together."""
+        first = queue.pop(0)
+        if self.fit_together < 2 or first.explain_class is not None or not get_method(first.method).trains_together():
+            return [first]
+        batch = [first, *[run for run in queue if run.variant_hash == first.variant_hash][: self.fit_together - 1]]
+        for run in batch[1:]:
+            queue.remove(run)
+        return batch
 
     def _prepare(self, run: RunConfig) -> RunEnv | None:
         """Under the run's claim: None if it is recorded (asked again now) or was copied; else its RunEnv."""

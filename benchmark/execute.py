@@ -20,10 +20,12 @@ renderer. What a run records (the renderer reads nothing else):
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,6 +76,15 @@ def predictions_csv(evaluations: list[Evaluation]) -> bytes:
 
 def execute_run(run: RunConfig, env: RunEnv) -> dict[str, float]:
     """Execute ``run`` and record it as a finished child run; returns its clean-test metrics."""
+    (metrics,) = execute_runs([run], [env])
+    return metrics
+
+
+def execute_runs(runs: list[RunConfig], envs: list[RunEnv]) -> list[dict[str, float]]:
+    """Execute runs of one variant on different seeds, fitted together (:meth:`Pipeline.run_together`), and
+    record each as its own finished child run; returns each run's clean-test metrics. If the batch fails,
+    every run of it is recorded as failed (and re-run on resume)."""
+    env = envs[0]
     if not logging.getLogger().handlers:  # a worker process: the driver's one format, once per process
         from clue_ai.cli.common import configure_logging
 
@@ -81,6 +92,22 @@ def execute_run(run: RunConfig, env: RunEnv) -> dict[str, float]:
     count_as_warned(env.warned_backbones)
     apply_threads(env.threads)
     run_store = RunStore(env.tracking_uri)
+    with contextlib.ExitStack() as stack:
+        run_ids = [
+            stack.enter_context(_child_run(run_store, run, env, len(runs))) for run, env in zip(runs, envs, strict=True)
+        ]
+        scored = fit_and_score(runs, env)
+        for run_id, run_env, (metrics, artifacts, extra_tags) in zip(run_ids, envs, scored, strict=True):
+            if run_env.normal_class is not None:
+                metrics.update(detection_metrics(artifacts["predictions.csv"], run_env.normal_class))
+            run_store.log(run_id, metrics=metrics, tags=extra_tags)
+            run_store.log_files(run_id, artifacts)
+    return [metrics for metrics, _, _ in scored]
+
+
+@contextlib.contextmanager
+def _child_run(run_store: RunStore, run: RunConfig, env: RunEnv, fitted_together: int) -> Iterator[str]:
+    """The run's child run in MLflow, tagged with its identity and its parameters logged."""
     tags = {
         **env.tags,
         "config_hash": run.config_hash,
@@ -93,49 +120,51 @@ def execute_run(run: RunConfig, env: RunEnv) -> dict[str, float]:
         "profile": run.profile,
         "device": env.device,
         "threads": str(env.threads),
+        "fitted_together": str(fitted_together),  # its timings are the batch's share (clue_ai.pipeline)
     }
     with run_store.child_run(env.experiment_id, env.parent_id, f"{run.variant} · seed {run.seed}", tags) as run_id:
         params = flatten(run.model_dump(exclude={"spec_name", "variant", "class_map"}))
         params["class_map"] = json.dumps(run.class_map)  # its keys ("*") are not valid MLflow parameter names
         run_store.log(run_id, params=params)
-        metrics, artifacts, extra_tags = fit_and_score(run, env)
-        if env.normal_class is not None:
-            metrics.update(detection_metrics(artifacts["predictions.csv"], env.normal_class))
-        run_store.log(run_id, metrics=metrics, tags=extra_tags)
-        run_store.log_files(run_id, artifacts)
-    return metrics
+        yield run_id
 
 
-def fit_and_score(run: RunConfig, env: RunEnv) -> tuple[dict[str, float], dict[str, bytes], dict[str, str]]:
-    """The pipeline on ``run``: metrics, artifacts and tags to record."""
+def fit_and_score(
+    runs: list[RunConfig], env: RunEnv
+) -> list[tuple[dict[str, float], dict[str, bytes], dict[str, str]]]:
+    """The pipeline on ``runs`` (one variant, its seeds fitted together): each run's metrics, artifacts and tags."""
+    run = runs[0]
     dataset = open_checked(run.dataset_path, run.dataset_fingerprint)
     test_dataset = None
     if run.test_dataset_path is not None:
         test_dataset = open_checked(run.test_dataset_path, run.test_dataset_fingerprint or "")
     store = open_store(env)
     pipeline = Pipeline(dataset, store, env.device, PreprocessConfig(**run.preprocess), logger=log)
-    method = make_method(run.method, run.params)
+    methods = [make_method(r.method, r.params) for r in runs]
     class_map = ClassMap(run.class_map) if run.class_map else None
-    with method_errors(method):  # a failure in a plugin's code is one line naming the method, its file and line
-        result = pipeline.run(
-            method, run.seed, run.test_size, run.test_noise, test_dataset, class_map, run.binary_normal
+    with method_errors(methods[0]):  # a failure in a plugin's code is one line naming the method, its file and line
+        results = pipeline.run_together(
+            methods, [r.seed for r in runs], run.test_size, run.test_noise, test_dataset, class_map, run.binary_normal
         )
-    metrics = run_metrics(result, method.epochs)
-    metrics["store_frames_extracted"] = store.stats.frames_extracted
-    metrics["store_cache_hits"] = store.stats.cache_hits
-    clean = result.evaluations[0]
-    confusion = {"classes": clean.classes, "matrix": clean.scores.confusion.tolist(), "noise_p": clean.noise_p}
-    artifacts = {
-        "predictions.csv": predictions_csv(result.evaluations),
-        "confusion.json": json.dumps(confusion).encode(),
-    }
-    if run.explain_class is not None:
-        test = pipeline.load(result.test_ids, test_dataset or dataset)
-        with method_errors(method):
-            artifacts.update(explanation_artifacts(method, pipeline, test, run.explain_class, run.seed))
-    provenance = method.provenance
-    tags = {"weights_provenance": json.dumps(provenance, sort_keys=True) if provenance else "none"}
-    return metrics, artifacts, tags
+    scored = []
+    for one, method, result in zip(runs, methods, results, strict=True):
+        metrics = run_metrics(result, method.epochs)
+        metrics["store_frames_extracted"] = store.stats.frames_extracted / len(runs)
+        metrics["store_cache_hits"] = store.stats.cache_hits / len(runs)
+        clean = result.evaluations[0]
+        confusion = {"classes": clean.classes, "matrix": clean.scores.confusion.tolist(), "noise_p": clean.noise_p}
+        artifacts = {
+            "predictions.csv": predictions_csv(result.evaluations),
+            "confusion.json": json.dumps(confusion).encode(),
+        }
+        if one.explain_class is not None:
+            test = pipeline.load(result.test_ids, test_dataset or dataset)
+            with method_errors(method):
+                artifacts.update(explanation_artifacts(method, pipeline, test, one.explain_class, one.seed))
+        provenance = method.provenance
+        tags = {"weights_provenance": json.dumps(provenance, sort_keys=True) if provenance else "none"}
+        scored.append((metrics, artifacts, tags))
+    return scored
 
 
 def run_metrics(result: RunResult, epochs: int | None) -> dict[str, float]:

@@ -104,7 +104,16 @@ def run_specs(
             seeds = {label: sum(1 for r in runs if r.variant == label) for label in {r.variant for r in runs}}
             normal = spec.normal_class if spec.task == "detection" else None
             dispatch = SpecDispatch(
-                run_store, experiment_id, spec.name, base_tags, threads, options, result, seeds, normal
+                run_store,
+                experiment_id,
+                spec.name,
+                base_tags,
+                threads,
+                options,
+                result,
+                seeds,
+                normal,
+                profile.fit_together,
             )
             for run, error in dispatch.execute(pending, executor):
                 if error is not None:

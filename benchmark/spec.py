@@ -204,6 +204,9 @@ class Profile(_Strict):
     datasets: dict[str, DatasetSource] = Field(default_factory=dict)
     test_noise: list[float] | None = None  # replaces a noise sweep's levels (specs with one level keep it)
     require_pretrained: bool = False  # refuse to start when a backbone would run with random weights
+    # seeds of one variant fitted together by a method that can (CLUE-AI: one stacked computation, each seed's
+    # result its own fit's); 1 = one fit at a time. Speed only: not part of any run's identity
+    fit_together: int = Field(1, ge=1)
     description: str = ""
     _origin: str = PrivateAttr("the profile")  # where it was read from, for error messages
 

@@ -6,7 +6,10 @@ cross-validation folds), ``clue-ai train`` and ``clue-ai evaluate`` — so they 
 * **Split.** :func:`clue_ai.splits.dataset_split` of the dataset for the run's seed (the same
   split for every method). A *cross-dataset* run trains on every episode of one dataset and
   tests on every episode of another.
-* **Fit** on the training episodes as loaded: clean, never transformed.
+* **Fit** on the training episodes as loaded: clean, never transformed. :meth:`Pipeline.run_together`
+  runs the seeds of one configuration with their fits made together
+  (:meth:`~clue_ai.methods.Method.fit_together`: one stacked computation for a method that can), each
+  run then evaluated on its own; every run's result is the one :meth:`Pipeline.run` gives it.
 * **Test-time transforms.** For each pixel-dropout level ``p`` the test episodes are handed to
   ``predict_proba`` through :func:`clue_ai.preprocess.with_pixel_dropout` (level 0 = the clean
   episodes themselves), with the fixed :data:`~clue_ai.preprocess.NOISE_SEED`: one corrupted
@@ -23,8 +26,9 @@ cross-validation folds), ``clue-ai train`` and ``clue-ai evaluate`` — so they 
 Timing: ``fit_seconds`` is the whole ``fit``; ``extract_seconds`` the part the feature store spent
 computing features not yet cached (the frozen backbone on frames, MFCCs on audio); ``train_seconds``
 the difference (what the paper's time table measures), so it does not depend on which run happened
-to be the first to need a feature. Each evaluation's ``seconds`` is ``predict_proba`` with
-extraction excluded.
+to be the first to need a feature. Runs fitted together each record the batch's share (its time over
+the number of runs): a throughput, not the time one fit alone takes. Each evaluation's ``seconds`` is
+``predict_proba`` with extraction excluded.
 """
 
 from __future__ import annotations
@@ -287,22 +291,54 @@ class Pipeline:
 
         ``binary_normal``: train and score on that class (of the scoring classes) against :data:`FAILURE`.
         """
+        (result,) = self.run_together([method], [seed], test_size, noise_levels, test_dataset, class_map, binary_normal)
+        return result
+
+    def run_together(
+        self,
+        methods: Sequence[Method],
+        seeds: Sequence[int],
+        test_size: float = 0.2,
+        noise_levels: Sequence[float] = (0.0,),
+        test_dataset: Dataset | None = None,
+        class_map: ClassMap | None = None,
+        binary_normal: str | None = None,
+    ) -> list[RunResult]:
+        """:meth:`run` of each method (one configuration) on its seed, their fits made together
+        (:meth:`~clue_ai.methods.Method.fit_together`). Each run's fit timing is the batch's share: the
+        batch's time divided by the number of methods."""
         if test_dataset is None:
-            train_ids, test_ids = self.split(seed, test_size)
+            splits = [self.split(seed, test_size) for seed in seeds]
             source = self.dataset
         else:
-            train_ids, test_ids, source = list(self.dataset.ids), list(test_dataset.ids), test_dataset
-        train, train_classes, test_classes = self.load(train_ids), None, list(source.classes)
+            splits = [(list(self.dataset.ids), list(test_dataset.ids))] * len(seeds)
+            source = test_dataset
+        trains = self._load_each([train_ids for train_ids, _ in splits], self.dataset)
+        tests = self._load_each([test_ids for _, test_ids in splits], source)
+        train_classes, test_classes = None, list(source.classes)
         if binary_normal is not None:
             train_normal = binary_training_class(binary_normal, self.dataset.classes, class_map)
-            train, train_classes = binary_labels(train, train_normal), [train_normal, FAILURE]
+            trains, train_classes = [binary_labels(t, train_normal) for t in trains], [train_normal, FAILURE]
             test_classes = [binary_normal, FAILURE]
-        fit = self.fit(method, train, seed, classes=train_classes)
-        test = self.load(test_ids, source)
-        if binary_normal is not None:
-            test = binary_labels(test, binary_normal)
-        evaluations = self.evaluate(method, test, seed, noise_levels, class_map, test_classes)
-        return RunResult(method, train_ids, test_ids, fit, evaluations)
+        before = self._extracted()
+        start = time.perf_counter()
+        contexts = [self.context(seed, classes=train_classes) for seed in seeds]
+        type(methods[0]).fit_together(methods, trains, contexts)
+        share = 1 / len(methods)
+        fit = FitTiming((time.perf_counter() - start) * share, (self._extracted() - before) * share)
+        results = []
+        for method, seed, (train_ids, test_ids), test in zip(methods, seeds, splits, tests, strict=True):
+            if binary_normal is not None:
+                test = binary_labels(test, binary_normal)
+            evaluations = self.evaluate(method, test, seed, noise_levels, class_map, test_classes)
+            results.append(RunResult(method, train_ids, test_ids, fit, evaluations))
+        return results
+
+    def _load_each(self, id_lists: Sequence[Sequence[str]], dataset: Dataset) -> list[list[Episode]]:
+        """The episodes of each list, every episode read once however many lists name it (seeds' splits overlap)."""
+        unique = list(dict.fromkeys(i for ids in id_lists for i in ids))
+        loaded = dict(zip(unique, self.load(unique, dataset), strict=True))
+        return [[loaded[i] for i in ids] for ids in id_lists]
 
     def _extracted(self) -> float:
         stats = getattr(self.features, "stats", None)

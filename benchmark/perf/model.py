@@ -21,6 +21,9 @@ them (:mod:`benchmark.perf.native`). A line on stderr says what is being measure
   is a fresh mmap that page-faults each step) and with a ``torch.profiler`` summary of one epoch;
   the same step with the LSTM's input projection in bf16 (``ClueAINet(projection="bf16")``; fp32
   master weights and Adam state) is timed beside it where the CPU has bf16 units;
+* **seeds together** (:mod:`benchmark.perf.together`): fits per minute of CLUE-AI at the quick and
+  standard profiles' shapes, trained one by one vs together (``fit_together``), and one model's step
+  against its roofline;
 * **store**: backbone passes vs unique entries over a repeated fit, ``identify`` cold and warm, and
   the read cost of a checksummed entry vs a bare ``.npy``;
 * **F1 fp32 vs bf16**: one quick CLUE-AI configuration fitted with both precisions on the same
@@ -68,7 +71,14 @@ from clue_ai.methods import MethodContext
 from clue_ai.preprocess import PreprocessConfig
 
 ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 << 30)}  # as in noxfile.py
-SECTION_RESULTS = {"extraction": "backbones", "training": "training", "store": "store", "f1": "f1", "job": "job"}
+SECTION_RESULTS = {
+    "extraction": "backbones",
+    "training": "training",
+    "together": "together",
+    "store": "store",
+    "f1": "f1",
+    "job": "job",
+}
 """The key of each section's results in ``perf.json``."""
 SECTIONS = tuple(SECTION_RESULTS)
 
@@ -82,8 +92,14 @@ def sections_it_would_drop(out: Path, sections: list[str]) -> list[str]:
     return [name for name, key in SECTION_RESULTS.items() if key in earlier and name not in sections]
 
 
-TARGETS = {"vgg16_extraction_fraction": 0.80, "vgg16_extraction_frames_per_s": 25.0, "step_over_roofline": 1.5}
-"""Issue 16's targets; the extraction ones are read on the row ``precision: auto`` runs (bf16 with bf16 units)."""
+TARGETS = {
+    "vgg16_extraction_fraction": 0.80,
+    "vgg16_extraction_frames_per_s": 25.0,
+    "step_over_roofline": 1.5,
+    "together_speedup": 5.0,
+}
+"""Issue 16's targets (the extraction ones read on the row ``precision: auto`` runs: bf16 with bf16 units) and
+issue 23's for seeds trained together."""
 
 
 EXTRACTION_MODES = {
@@ -409,6 +425,10 @@ def markdown(results: dict[str, Any]) -> str:
                     "",
                 ]
                 lines += ["```", row["profile_default"].rstrip(), "```", ""]
+    if "together" in results:
+        from benchmark.perf.together import markdown as together_markdown
+
+        lines += together_markdown(results["together"])
     if "training" in results:
         t = results["training"]
         roof, fp32, bf16 = t["roofline"], t["fp32"], t.get("bf16_projection")
@@ -506,6 +526,9 @@ def target_lines(results: dict[str, Any]) -> list[str]:
         name = f"VGG16 {precision} extraction ({trunk})"
         rows.append((f"{name} ≥ 80 % of the {precision} GEMM rate", f"{default['fraction_of_gemm']:.0%}"))
         rows.append((f"{name} ≥ 25 frames/s", f"{default['frames_per_s']:.1f} frames/s"))
+    for row in results.get("together", []):
+        name = f"{row['models']} seeds together ≥ 5× the fits per minute ({row['profile']}, {row['streams']})"
+        rows.append((name, f"{row['speedup']:.2f}×"))
     if "training" in results:
         rows.append(("training step ≤ 1.5× its roofline", f"{results['training']['fp32']['over_roofline']:.2f}×"))
     lines = ["## Targets", "", "| target | this run | met |", "| --- | --- | --- |"]
@@ -554,6 +577,8 @@ def verdicts(results: dict[str, Any]) -> dict[str, bool]:
         default = vgg[vgg["default"]]
         out["vgg16_extraction_fraction"] = default["fraction_of_gemm"] >= TARGETS["vgg16_extraction_fraction"]
         out["vgg16_extraction_frames_per_s"] = default["frames_per_s"] >= TARGETS["vgg16_extraction_frames_per_s"]
+    for row in results.get("together", []):
+        out[f"together_{row['profile']}_{row['streams']}"] = row["speedup"] >= TARGETS["together_speedup"]
     if "training" in results:
         out["step_over_roofline"] = results["training"]["fp32"]["over_roofline"] <= TARGETS["step_over_roofline"]
     return out
@@ -572,6 +597,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--train-episodes", type=int, default=32, help="episodes of the timed training epochs")
     parser.add_argument("--train-frames", type=int, default=8, help="frames per episode in the timed epochs")
     parser.add_argument("--train-epochs", type=int, default=3, help="epochs per timed training call")
+    parser.add_argument("--together-models", type=int, default=10, help="models trained one by one vs together")
+    parser.add_argument("--together-epochs", type=int, default=1, help="epochs per timed training of them")
+    parser.add_argument("--together-repeats", type=int, default=2, help="alternate timings of each (fastest counts)")
     parser.add_argument("--store-episodes", type=int, default=8, help="episodes of the repeated-run measurement")
     parser.add_argument("--store-backbone", default="vgg16", help="backbone of the repeated-run and identify runs")
     parser.add_argument("--f1-dataset", type=Path, default=Path("data/perf-f1"), help="simulated when absent")
@@ -615,6 +643,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         results["training"] = in_child(call, ALLOCATOR_ENV)
         say("training step, default allocator")
         results["training_default_allocator"] = training_step(args.train_episodes, args.train_frames, args.train_epochs)
+    if "together" in sections:
+        from benchmark.perf.together import fits_together
+
+        say(f"{args.together_models} models trained one by one vs together (quick and standard shapes)")
+        results["together"] = fits_together(
+            args.together_models, args.together_epochs, args.together_repeats, results["limits"]
+        )
     if "store" in sections:
         say(f"store and identify ({args.store_backbone})")
         results["store"] = store_and_identify(args.store_episodes, 4, args.store_backbone)

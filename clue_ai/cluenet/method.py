@@ -22,12 +22,14 @@ from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
+import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from sklearn.metrics import f1_score
 from sklearn.model_selection import train_test_split
 
 from clue_ai.cluenet import training
 from clue_ai.cluenet.network import ClueAINet, FrameReference
+from clue_ai.cluenet.stacked import can_stack, train_stacked
 from clue_ai.cluenet.training import ModelInputs, TrainConfig, predict, seeded, standardise
 from clue_ai.data.episode import MODALITIES, Episode
 from clue_ai.errors import ConfigError
@@ -182,12 +184,70 @@ class ClueAI(Method):
                 message = f"clue-ai: cannot hold out validation_fraction={p.validation_fraction}: {error}"
                 raise ConfigError(message) from None
             train, validation = [train[i] for i in kept], [train[i] for i in held]
-        targets = self._targets(train)
-        store = self._store(ctx)
-        self.weights = dict(store.resolve(p.backbone_spec()).provenance) if "frames" in p.modalities else None
-        inputs = self._inputs(train, ctx)
+        inputs, targets = self._training_inputs(train, ctx)
         val_inputs = self._inputs(validation, ctx) if validation else None
         val_targets = self._targets(validation) if validation else None
+
+        def on_epoch(epoch: int, loss: float, train_f1: float) -> None:
+            value = train_f1
+            record = {"epoch": epoch, "loss": loss, "train_f1": train_f1}
+            if val_inputs is not None:
+                proba, _ = predict(self.network, val_inputs, p.batch_size, ctx.device)
+                value = record["val_f1"] = float(
+                    f1_score(val_targets, proba.argmax(axis=1), average="weighted", zero_division=0)
+                )
+            self._record_epoch(record, ctx)
+            advance()
+            if ctx.report is not None:
+                ctx.report(epoch, value)
+
+        with seeded(ctx.seed), ctx.progress("training clue-ai", p.epochs) as advance:
+            self._start_network(inputs, ctx)
+            training.train(self.network, inputs, targets, self._train_config(ctx), on_epoch)
+
+    @classmethod
+    def _fit_together(cls, methods: list[Method], trains: list[list[Episode]], contexts: list[MethodContext]) -> None:
+        """The seeds' networks trained as one stacked computation (:mod:`clue_ai.cluenet.stacked`), each equal to
+        its own fit; one by one where they cannot be stacked (a validation set or hold-out, a tuner's report,
+        different architectures or batch counts: the reason is logged)."""
+        models: list[ClueAI] = list(methods)  # fit_together checked they are all of this class
+        reason = None
+        if any(
+            m.params.validation_fraction > 0 or c.validation or c.report for m, c in zip(models, contexts, strict=True)
+        ):
+            reason = "validation episodes or a tuner's report need one fit at a time"
+        else:
+            prepared = [m._training_inputs(t, c) for m, t, c in zip(models, trains, contexts, strict=True)]
+            inputs, targets = [i for i, _ in prepared], [t for _, t in prepared]
+            states = []
+            for model, model_inputs, ctx in zip(models, inputs, contexts, strict=True):
+                with seeded(ctx.seed):
+                    model._start_network(model_inputs, ctx)
+                    states.append(torch.get_rng_state())  # where its single fit's dropout draws would start
+            configs = [m._train_config(c) for m, c in zip(models, contexts, strict=True)]
+            nets = [m.network for m in models]
+            reason = can_stack(nets, inputs, configs)
+        if reason is not None:
+            if len(models) > 1:
+                contexts[0].logger.info("clue-ai: fitting %d models one by one: %s", len(models), reason)
+            super()._fit_together(methods, trains, contexts)
+            return
+
+        def on_epoch(model: int, epoch: int, loss: float, train_f1: float) -> None:
+            models[model]._record_epoch({"epoch": epoch, "loss": loss, "train_f1": train_f1}, contexts[model])
+            if model == len(models) - 1:
+                advance()
+
+        ctx = contexts[0]
+        with seeded(ctx.seed), ctx.progress(f"training clue-ai ×{len(models)}", models[0].params.epochs) as advance:
+            train_stacked(nets, inputs, targets, configs, states, on_epoch)
+
+    def _training_inputs(self, train: list[Episode], ctx: MethodContext) -> tuple[ModelInputs, np.ndarray]:
+        """The training episodes' network inputs and targets; records the weights, dims and projection they fix."""
+        store = self._store(ctx)
+        spec = self.params.backbone_spec()
+        self.weights = dict(store.resolve(spec).provenance) if "frames" in self.params.modalities else None
+        inputs = self._inputs(train, ctx)
         self.dims = {}
         if inputs.frames is not None:
             self.dims["frames"] = int(inputs.frames[0].shape[1])
@@ -195,28 +255,21 @@ class ClueAI(Method):
             self.dims["audio"] = list(inputs.audio.shape[1:])
         if inputs.proprio is not None:
             self.dims["proprio"] = int(inputs.proprio.shape[2])
-        config = TrainConfig(p.epochs, p.lr, p.batch_size, ctx.seed, ctx.device)
-        self.history = []
-
-        def on_epoch(epoch: int, loss: float, train_f1: float) -> None:
-            record = {"epoch": epoch, "loss": loss, "train_f1": train_f1}
-            value = train_f1
-            if val_inputs is not None:
-                proba, _ = predict(self.network, val_inputs, p.batch_size, ctx.device)
-                value = record["val_f1"] = float(
-                    f1_score(val_targets, proba.argmax(axis=1), average="weighted", zero_division=0)
-                )
-            self.history.append(record)
-            ctx.logger.info("epoch %d: %s", epoch, record)
-            advance()
-            if ctx.report is not None:
-                ctx.report(epoch, value)
-
         self.projection_ = self._projection(store)
-        with seeded(ctx.seed), ctx.progress("training clue-ai", p.epochs) as advance:
-            self.network = self._build().to(ctx.device)
-            standardise(self.network, inputs)
-            training.train(self.network, inputs, targets, config, on_epoch)
+        self.history = []
+        return inputs, self._targets(train)
+
+    def _start_network(self, inputs: ModelInputs, ctx: MethodContext) -> None:
+        """A fresh network (initialised from torch's RNG: call it seeded) standardised on the training inputs."""
+        self.network = self._build().to(ctx.device)
+        standardise(self.network, inputs)
+
+    def _train_config(self, ctx: MethodContext) -> TrainConfig:
+        return TrainConfig(self.params.epochs, self.params.lr, self.params.batch_size, ctx.seed, ctx.device)
+
+    def _record_epoch(self, record: dict[str, float], ctx: MethodContext) -> None:
+        self.history.append(record)
+        ctx.logger.info("epoch %d: %s", record["epoch"], record)
 
     def _build(self) -> ClueAINet:
         p = self.params

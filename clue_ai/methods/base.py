@@ -133,6 +133,37 @@ class Method(ABC):
 
     def fit(self, train: Sequence[Episode], ctx: MethodContext) -> Method:
         """Learn from the (clean) training episodes; ``classes_`` becomes ``ctx.classes``."""
+        train, ctx = self._begin_fit(train, ctx)
+        try:
+            self._fit(train, ctx)
+        except BaseException:
+            self.classes_ = None  # a failed fit leaves no model that claims to be fitted
+            raise
+        return self
+
+    @classmethod
+    def fit_together(
+        cls, methods: Sequence[Method], trains: Sequence[Sequence[Episode]], contexts: Sequence[MethodContext]
+    ) -> None:
+        """Fit each of ``methods`` (instances of this class) on its own training set and context, as
+        ``method.fit(train, ctx)`` would: the seeds of one configuration, say. A method that can train
+        several models as one computation overrides :meth:`_fit_together`; the default fits them one by one.
+        If any fit fails, none of ``methods`` claims to be fitted."""
+        if not all(type(m) is cls for m in methods) or not len(methods) == len(trains) == len(contexts):
+            raise ConfigError(f"{cls.name}: fit_together takes one {cls.__name__}, training set and context each")
+        begun = [m._begin_fit(t, c) for m, t, c in zip(methods, trains, contexts, strict=True)]
+        try:
+            if len(methods) == 1:  # one fit is a plain fit: the reference every fit together is held to
+                methods[0]._fit(*begun[0])
+            else:
+                cls._fit_together(list(methods), [t for t, _ in begun], [c for _, c in begun])
+        except BaseException:
+            for method in methods:
+                method.classes_ = None
+            raise
+
+    def _begin_fit(self, train: Sequence[Episode], ctx: MethodContext) -> tuple[list[Episode], MethodContext]:
+        """Check the training episodes and classes and set ``classes_``: what every fit does first."""
         train = list(train)
         if not train:
             raise DataError(Problem(f"{self.name}: no training episodes"))
@@ -143,12 +174,7 @@ class Method(ABC):
         if ctx.validation:
             self._check(ctx.validation, labels=classes, clean=True)
         self.classes_, self.preprocess_ = classes, ctx.preprocess
-        try:
-            self._fit(train, dataclasses.replace(ctx, classes=classes))
-        except BaseException:
-            self.classes_ = None  # a failed fit leaves no model that claims to be fitted
-            raise
-        return self
+        return train, dataclasses.replace(ctx, classes=classes)
 
     def predict_proba(self, episodes: Sequence[Episode], ctx: MethodContext) -> np.ndarray:
         """Class probabilities ``[len(episodes), len(classes_)]``, rows summing to 1 (checked)."""
@@ -165,6 +191,12 @@ class Method(ABC):
         """The most probable class of each episode."""
         proba = self.predict_proba(episodes, ctx)
         return [self.classes_[i] for i in np.argmax(proba, axis=1)]
+
+    @classmethod
+    def trains_together(cls) -> bool:
+        """Whether :meth:`fit_together` fits several models as one computation (the method overrides
+        ``_fit_together``): only then is it worth a benchmark's grouping seeds."""
+        return cls._fit_together.__func__ is not Method._fit_together.__func__
 
     @classmethod
     def can_explain(cls) -> bool:
@@ -195,6 +227,12 @@ class Method(ABC):
 
     def _explain(self, episode: Episode, ctx: MethodContext, frame: int | None, target: str | None) -> Explanation:
         raise NotImplementedError
+
+    @classmethod
+    def _fit_together(cls, methods: list[Method], trains: list[list[Episode]], contexts: list[MethodContext]) -> None:
+        """``_fit`` of every method on its checked episodes (``classes_`` set); override to fit them as one."""
+        for method, train, ctx in zip(methods, trains, contexts, strict=True):
+            method._fit(train, ctx)
 
     def align_proba(self, proba: np.ndarray, estimator_classes: Sequence[Any]) -> np.ndarray:
         """``proba``, whose columns follow ``estimator_classes``, with its columns in the order of ``classes_``.
