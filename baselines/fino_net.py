@@ -50,7 +50,7 @@ and what is ours (marked *ours*):
   jitter (brightness, contrast, saturation factors in ``1 ± jitter``, hue shift in ``± jitter``,
   their 0.2, one draw for all 8 frames, applied in that fixed order; their code applies it to the
   depth image too, *ours* to RGB only) and a horizontal flip with probability ½ (``flip``) of
-  all frames and depth. One CPU thread (see ``baselines.violet_lstm._single_thread``); the same
+  all frames and depth. One CPU thread (see ``baselines.small_nets.single_thread``); the same
   seed gives the same probabilities. Their lr 1e-6 for 1000 epochs does not fit a CPU: the
   benchmark's quick profile sets a small network and few epochs (``benchmark/profiles.yaml``).
 """
@@ -67,7 +67,7 @@ import torchvision.transforms.functional as tvf
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from baselines.violet_lstm import _single_thread, inverse_frequency_weights
+from baselines.small_nets import inverse_frequency_weights, single_thread
 from clue_ai.data import Episode
 from clue_ai.errors import ConfigError, DataError, Problem
 from clue_ai.methods import Method, MethodContext
@@ -343,7 +343,7 @@ class FINONet(Method):
                 f"{self.name}: the audio window gives {mfcc.shape[1]} MFCC frames, too few for two convolutions over "
                 f"audio_kernel={p.audio_kernel} frames; lower audio_kernel or raise preprocess.window_s"
             )
-        with torch.random.fork_rng(devices=[]), _single_thread():
+        with torch.random.fork_rng(devices=[]), single_thread():
             torch.manual_seed(ctx.seed)
             net = _Net(p, 4 if self._depth else 3, n_mfcc, len(ctx.classes)).to(ctx.device)
             order = torch.Generator().manual_seed(ctx.seed)
@@ -386,7 +386,7 @@ class FINONet(Method):
         frames, mfcc = self._inputs(episodes, ctx)
         net, size = self._net.to(ctx.device), self.params.batch_size
         out = []
-        with torch.no_grad(), _single_thread():
+        with torch.no_grad(), single_thread():
             for start in range(0, len(episodes), size):
                 x = frames[start : start + size].to(ctx.device) if frames is not None else None
                 a = mfcc[start : start + size].to(ctx.device) if mfcc is not None else None

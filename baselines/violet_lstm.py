@@ -24,7 +24,7 @@ proprioceptive and auditory features and classified by an LSTM. Here:
   feed a one-layer LSTM (``hidden`` units); its last hidden state goes through dropout and a dense
   layer to the class logits (softmax at predict time). Cross-entropy weighted by inverse class
   frequency (the paper's "adaptive weighting"), Adam at ``lr``, ``epochs`` passes in shuffled
-  mini-batches, on one CPU thread (see ``_single_thread``). Seeded by ``ctx.seed``; on CPU the
+  mini-batches, on one CPU thread (see ``baselines.small_nets.single_thread``). Seeded by ``ctx.seed``; on CPU the
   same seed gives the same probabilities.
 
 ``modalities`` masks streams for ablations (and for datasets without a gripper stream).
@@ -32,8 +32,7 @@ proprioceptive and auditory features and classified by an LSTM. Here:
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -43,6 +42,7 @@ from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence, pad_sequence
 
 from baselines.scene import SceneConfig, symbol_sequence
+from baselines.small_nets import inverse_frequency_weights, single_thread
 from clue_ai.data import Episode
 from clue_ai.methods import Method, MethodContext
 from clue_ai.methods.state import load_module_state, module_state
@@ -110,25 +110,6 @@ class _Net(nn.Module):
         packed = pack_padded_sequence(steps, lengths.cpu(), batch_first=True, enforce_sorted=False)
         _, (hidden, _) = self.lstm(packed)
         return self.head(self.dropout(hidden[-1]))
-
-
-def inverse_frequency_weights(labels: torch.Tensor, n_classes: int) -> torch.Tensor:
-    """Class weights ``n / (classes present · count)`` (scikit-learn's "balanced"); 0 for an absent class."""
-    counts = torch.bincount(labels, minlength=n_classes).float()
-    return torch.where(counts > 0, len(labels) / (torch.count_nonzero(counts) * counts.clamp(min=1)), 0.0)
-
-
-@contextmanager
-def _single_thread() -> Iterator[None]:
-    """Run torch on one intra-op thread: the network is tiny, so more threads only add synchronisation
-    (a test fit took 13.6 s on two busy cores, 2.7 s on one), and the result does not depend on the
-    machine's core count."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _batch(sequences: Sequence[np.ndarray], device: str) -> tuple[torch.Tensor, torch.Tensor]:
@@ -217,7 +198,7 @@ class VioletLSTM(Method):
         sequences = self._standardise(raw)
         labels = torch.tensor([ctx.classes.index(e.label) for e in train])
         weights = inverse_frequency_weights(labels, len(ctx.classes))
-        with torch.random.fork_rng(devices=[]), _single_thread():
+        with torch.random.fork_rng(devices=[]), single_thread():
             torch.manual_seed(ctx.seed)
             net = _Net(steps.shape[1], p.hidden, len(ctx.classes), p.dropout).to(ctx.device)
             order = torch.Generator().manual_seed(ctx.seed)
@@ -247,7 +228,7 @@ class VioletLSTM(Method):
 
     def _predict_proba(self, episodes: list[Episode], ctx: MethodContext) -> np.ndarray:
         sequences = self._standardise(self._sequences(episodes, ctx))
-        with torch.no_grad(), _single_thread():
+        with torch.no_grad(), single_thread():
             x, lengths = _batch(sequences, ctx.device)
             proba = torch.softmax(self._net.to(ctx.device)(x, lengths), dim=1).cpu().numpy().astype(np.float64)
         return proba / proba.sum(axis=1, keepdims=True)

@@ -52,14 +52,14 @@ standard:
     The paper's resolution on a 2-core CPU: the default 249-episode dataset, 10 seeds, the paper's 80/20
     split (199 training and 50 test episodes a seed: every row of every table pools 10 × 50 = 500 test
     predictions, as the paper's), every spec, the paper's nine noise levels. CLUE-AI trains the quick
-    profile's recipe but in the paper's batches of 16 (30 epochs of 13 steps at lr 5e-4, a 256-unit LSTM,
+    profile's recipe in the paper's batches of 16 (30 epochs of 13 steps at lr 5e-4, a 256-unit LSTM,
     ImageNet EfficientNet-Lite0 features average-pooled and taken relative to the first frame, stream
-    dropout 0.3; docs/benchmark.md measures it on two dataset draws against batches of 4, which cost 1.5×
-    the time for no resolved gain), with the seeds of a configuration trained together (fit_together: one
-    stacked computation, each seed's result its own fit's). The baselines keep the quick profile's settings.
+    dropout 0.3): on two draws of the dataset it scored level with batches of 4 (78.6 against 79.0 F for the
+    full model, the draws' mean) at two thirds of the training time (docs/benchmark.md). The baselines keep
+    the quick profile's settings. Seeds are fitted one at a time: fitting a configuration's seeds together
+    (fit_together) gives the same results but measured no faster on a 2-core CPU (reports/perf).
   seeds: 10
   test_size: 0.2
-  fit_together: 5
   params:
     clue-ai:
       {backbone: efficientnet_lite0, epochs: 30, lr: 0.0005, hidden: 256, batch_size: 16, projection: auto,

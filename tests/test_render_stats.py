@@ -136,6 +136,9 @@ def test_timing_note_says_how_the_runs_were_timed_and_refuses_to_compare_mixed_c
     assert "one run at a time" in mixed and "2 runs at once" in mixed
     assert "an unrecorded number of runs at once" in timing_note([_run(device="cpu", threads="2")])  # older runs
     assert timing_note([]) == ""
+    assert "seeds fitted together" not in side_by_side
+    together = timing_note([_run(device="cpu", threads="1", workers="2", fitted_together="5")] * 5)
+    assert "5 seeds fitted together (each run's time is its share of the batch)" in together
 
 
 def test_the_weights_note_says_which_rows_saw_imagenet_features():

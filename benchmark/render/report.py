@@ -259,16 +259,22 @@ def timing_note(runs: Sequence) -> str:
     """Under a table of timings: the conditions they were taken in, from the runs' tags.
 
     Runs executing side by side (``--workers``) share the machine's caches and memory bandwidth, so
-    their times are this reproduction's, not one run's alone; rows timed under different conditions
-    are not comparable, and the note says so.
+    their times are this reproduction's, not one run's alone; seeds fitted together (``fit_together``)
+    each record their share of the batch; rows timed under different conditions are not comparable,
+    and the note says so.
     """
     conditions = sorted(
         {
-            (r.data.tags.get("device", "?"), r.data.tags.get("threads", "?"), r.data.tags.get("workers", "?"))
+            (
+                r.data.tags.get("device", "?"),
+                r.data.tags.get("threads", "?"),
+                r.data.tags.get("workers", "?"),
+                r.data.tags.get("fitted_together", "1"),  # runs recorded before fit_together were fitted alone
+            )
             for r in runs
         }
     )
-    described = [f"on {d} with {t} thread(s) per run, {_side_by_side(w)}" for d, t, w in conditions]
+    described = [f"on {d} with {t} thread(s) per run, {_side_by_side(w)}{_together(n)}" for d, t, w, n in conditions]
     if not described:
         return ""
     if len(described) > 1:
@@ -283,6 +289,10 @@ def timing_note(runs: Sequence) -> str:
         else "; runs side by side share the machine, so these are times within this reproduction"
     )
     return f"*Timed {described[0]}{shared}. The paper's times are of its own hardware.*\n"
+
+
+def _together(fitted: str) -> str:
+    return "" if fitted == "1" else f", {fitted} seeds fitted together (each run's time is its share of the batch)"
 
 
 def _side_by_side(workers: str) -> str:
