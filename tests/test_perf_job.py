@@ -143,3 +143,24 @@ def test_the_bf16_rows_are_measured_with_bf16_units_and_the_targets_read_on_auto
     report = model.markdown(results)
     assert "| VGG16 fp32 extraction (compiled) ≥ 80 % of the fp32 GEMM rate | 90% | yes |" in report
     assert "| vgg16 | 16 | fp32 | **compiled** (default) | 30.0 |" in report
+
+
+def test_seeds_together_are_timed_against_alone_and_the_roofline():
+    from benchmark.perf.model import verdicts
+    from benchmark.perf.together import fits_together
+    from benchmark.perf.together import markdown as together_markdown
+
+    limits = {"gemm_fp32_gflop_per_s": 100.0, "stream_gb_per_s": 10.0}
+    rows = fits_together(2, 1, 1, limits, configs={"tiny": (6, 4, 8)})
+    assert [(r["profile"], r["streams"]) for r in rows] == [("tiny", "full model"), ("tiny", "vision alone")]
+    for row in rows:
+        assert row["steps"] == 2 and row["alone_s"] > 0 and row["together_s"] > 0
+        assert row["speedup"] == pytest.approx(row["alone_s"] / row["together_s"])
+        roof = row["roofline"]
+        assert roof["gflop"] > 0 and roof["memory_s"] == pytest.approx(36 * roof["parameters"] / 1e9 / 10.0)
+    full, vision = (r["roofline"]["parameters"] for r in rows)
+    assert full > vision  # the audio and gripper stages are in the full model only
+    text = "\n".join(together_markdown(rows))
+    assert f"**{rows[0]['speedup']:.2f}×**" in text
+    met = verdicts({"together": rows})
+    assert set(met) == {"together_tiny_full model", "together_tiny_vision alone"}

@@ -92,38 +92,51 @@ def step_roofline(net: ClueAINet, inputs: ModelInputs, batch: int, gemm_gflop_pe
     return {"gflop": flops / 1e9, "parameters": parameters, "compute_s": compute_s, "memory_s": memory_s}
 
 
-def fits_together(models: int, epochs: int, repeats: int, limits: dict[str, float]) -> list[dict[str, Any]]:
-    """Every configuration's times alone and together, its speed-up and its step against the roofline."""
+def fits_together(
+    models: int, epochs: int, repeats: int, limits: dict[str, float], configs: dict = CONFIGS
+) -> list[dict[str, Any]]:
+    """Every configuration's times alone and together, its speed-up and its step against the roofline, on one
+    thread: as a benchmark run trains with ``--workers`` equal to the cores."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return [row for config in configs.items() for row in _configuration(models, epochs, repeats, limits, *config)]
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _configuration(
+    models: int, epochs: int, repeats: int, limits: dict[str, float], profile: str, shape: tuple[int, int, int]
+) -> list[dict[str, Any]]:
+    episodes, batch, hidden = shape
     rows = []
-    for profile, (episodes, batch, hidden) in CONFIGS.items():
-        for streams, modalities in STREAMS.items():
-            built = _models(models, episodes, modalities, batch, hidden, epochs)
-            alone, together = [], []
-            for _ in range(repeats):  # alternately: a slow spell of the shared machine hits both
-                alone.append(_alone(_models(models, episodes, modalities, batch, hidden, epochs)))
-                together.append(_together(_models(models, episodes, modalities, batch, hidden, epochs)))
-            steps = epochs * -(-episodes // batch)
-            net, inputs = built[0][0], built[0][1]
-            roof = step_roofline(net, inputs, batch, limits["gemm_fp32_gflop_per_s"], limits["stream_gb_per_s"])
-            rows.append(
-                {
-                    "profile": profile,
-                    "streams": streams,
-                    "episodes": episodes,
-                    "batch": batch,
-                    "hidden": hidden,
-                    "models": models,
-                    "steps": steps,
-                    "alone_s": min(alone),
-                    "together_s": min(together),
-                    "speedup": min(alone) / min(together),
-                    "fits_per_minute_alone": 60 * models / min(alone),
-                    "fits_per_minute_together": 60 * models / min(together),
-                    "step_alone_s": min(alone) / models / steps,
-                    "step_together_s": min(together) / models / steps,
-                    "roofline": roof,
-                }
-            )
+    for streams, modalities in STREAMS.items():
+        alone, together = [], []
+        for _ in range(repeats):  # alternately: a slow spell of the shared machine hits both
+            alone.append(_alone(_models(models, episodes, modalities, batch, hidden, epochs)))
+            together.append(_together(_models(models, episodes, modalities, batch, hidden, epochs)))
+        steps = epochs * -(-episodes // batch)
+        net, inputs = _models(1, episodes, modalities, batch, hidden, epochs)[0][:2]
+        roof = step_roofline(net, inputs, batch, limits["gemm_fp32_gflop_per_s"], limits["stream_gb_per_s"])
+        rows.append(
+            {
+                "profile": profile,
+                "streams": streams,
+                "episodes": episodes,
+                "batch": batch,
+                "hidden": hidden,
+                "models": models,
+                "steps": steps,
+                "alone_s": min(alone),
+                "together_s": min(together),
+                "speedup": min(alone) / min(together),
+                "fits_per_minute_alone": 60 * models / min(alone),
+                "fits_per_minute_together": 60 * models / min(together),
+                "step_alone_s": min(alone) / models / steps,
+                "step_together_s": min(together) / models / steps,
+                "roofline": roof,
+            }
+        )
     return rows
 
 
