@@ -1,6 +1,7 @@
 """Executing one run: the run pipeline (:mod:`clue_ai.pipeline`) on a planned run, recorded in MLflow.
 
-This is the unit of work the local process pool or a Dask cluster runs. It knows the
+This is the unit of work the local process pool or a Dask cluster runs: one run, or a variant's seeds that
+a profile's ``fit_together`` fits as one batch (each still recorded as its own run). It knows the
 :class:`~clue_ai.methods.Method` interface and the pipeline only, never a method's internals or the
 renderer. What a run records (the renderer reads nothing else):
 
@@ -15,7 +16,8 @@ renderer. What a run records (the renderer reads nothing else):
   probabilities — enough to redo any statistic), ``confusion.json`` (clean test set) and, for a
   Grad-CAM spec, ``gradcam.npz``/``gradcam.json``;
 * tags: the run's identity (config and variant hash, spec, variant, seed, seeds planned, profile,
-  dataset fingerprint, test noise levels) and the weights' provenance.
+  dataset fingerprint, test noise levels), how many seeds were fitted together (``fitted_together``:
+  its timings are then its share of the batch) and the weights' provenance.
 """
 
 from __future__ import annotations
@@ -72,12 +74,6 @@ def predictions_csv(evaluations: list[Evaluation]) -> bytes:
         for episode_id, label, predicted, proba in rows:
             writer.writerow([evaluation.noise_p, episode_id, label, predicted, *[f"{v:.6f}" for v in proba]])
     return out.getvalue().encode()
-
-
-def execute_run(run: RunConfig, env: RunEnv) -> dict[str, float]:
-    """Execute ``run`` and record it as a finished child run; returns its clean-test metrics."""
-    (metrics,) = execute_runs([run], [env])
-    return metrics
 
 
 def execute_runs(runs: list[RunConfig], envs: list[RunEnv]) -> list[dict[str, float]]:
