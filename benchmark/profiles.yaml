@@ -57,7 +57,7 @@ standard:
     dropout 0.3): on two draws of the dataset it scored level with batches of 4 (78.6 against 79.0 F for the
     full model, the draws' mean) at two thirds of the training time (docs/benchmark.md). The baselines keep
     the quick profile's settings. Seeds are fitted one at a time: fitting a configuration's seeds together
-    (fit_together) gives the same results but measured no faster on a 2-core CPU (reports/perf).
+    (fit_together) gives the same results but measured 0.92–1.16× as fast on a 2-core CPU (reports/perf/together).
   seeds: 10
   test_size: 0.2
   params:

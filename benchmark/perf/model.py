@@ -647,9 +647,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         from benchmark.perf.together import fits_together
 
         say(f"{args.together_models} models trained one by one vs together (quick and standard shapes)")
-        results["together"] = fits_together(
-            args.together_models, args.together_epochs, args.together_repeats, results["limits"]
-        )
+        results["together"] = fits_together(args.together_models, args.together_epochs, args.together_repeats)
     if "store" in sections:
         say(f"store and identify ({args.store_backbone})")
         results["store"] = store_and_identify(args.store_episodes, 4, args.store_backbone)

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from benchmark.perf.limits import gemm_gflops, stream_gb_per_s
 from clue_ai.cluenet.network import ClueAINet
 from clue_ai.cluenet.stacked import train_stacked
 from clue_ai.cluenet.training import ModelInputs, TrainConfig, seeded, standardise, train
@@ -93,13 +94,15 @@ def step_roofline(net: ClueAINet, inputs: ModelInputs, batch: int, gemm_gflop_pe
 
 
 def fits_together(
-    models: int, epochs: int, repeats: int, limits: dict[str, float], configs: dict = CONFIGS
+    models: int, epochs: int, repeats: int, limits: dict[str, float] | None = None, configs: dict = CONFIGS
 ) -> list[dict[str, Any]]:
     """Every configuration's times alone and together, its speed-up and its step against the roofline, on one
-    thread: as a benchmark run trains with ``--workers`` equal to the cores."""
+    thread: as a benchmark run trains with ``--workers`` equal to the cores. The roofline's limits are measured
+    on that one thread too, unless given."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
+        limits = limits or {"gemm_fp32_gflop_per_s": gemm_gflops("fp32"), "stream_gb_per_s": stream_gb_per_s()}
         return [row for config in configs.items() for row in _configuration(models, epochs, repeats, limits, *config)]
     finally:
         torch.set_num_threads(threads)
@@ -135,6 +138,7 @@ def _configuration(
                 "step_alone_s": min(alone) / models / steps,
                 "step_together_s": min(together) / models / steps,
                 "roofline": roof,
+                "limits_one_thread": limits,
             }
         )
     return rows
@@ -146,8 +150,10 @@ def markdown(rows: list[dict[str, Any]]) -> list[str]:
         "",
         f"{rows[0]['models']} models of each configuration, each its own data, seed and dropout masks, trained one "
         "after another and as one stacked computation, alternately (fastest of the repeats); one model's step "
-        "beside its roofline (FLOPs at the fp32 GEMM rate + 36 B per parameter at the streaming bandwidth: the "
-        "floor per model that batching over models cannot remove).",
+        "beside its roofline (FLOPs at the fp32 GEMM rate + 36 B per parameter at the streaming bandwidth, both "
+        f"measured on the one thread the fits ran on: {rows[0]['limits_one_thread']['gemm_fp32_gflop_per_s']:.0f} "
+        f"GFLOP/s, {rows[0]['limits_one_thread']['stream_gb_per_s']:.1f} GB/s): the floor per model that "
+        "batching over models cannot remove.",
         "",
         "| profile | streams | episodes, batch, units | fits/min alone | together | speed-up | step alone | "
         "step per model together | roofline per model (compute + memory) |",
