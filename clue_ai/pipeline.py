@@ -229,10 +229,14 @@ class Pipeline:
         classes: Sequence[str] | None = None,
     ) -> FitTiming:
         """Fit ``method`` on the clean ``train`` episodes (on ``classes``: default the dataset's)."""
+        return self._timed(lambda: method.fit(train, self.context(seed, report, validation, classes)))
+
+    def _timed(self, fit: Callable[[], Any], runs: int = 1) -> FitTiming:
+        """``fit()``'s wall time and the feature store's extraction time in it, each run's share of ``runs``."""
         before = self._extracted()
         start = time.perf_counter()
-        method.fit(train, self.context(seed, report, validation, classes))
-        return FitTiming(time.perf_counter() - start, self._extracted() - before)
+        fit()
+        return FitTiming((time.perf_counter() - start) / runs, (self._extracted() - before) / runs)
 
     def evaluate(
         self,
@@ -313,19 +317,19 @@ class Pipeline:
         else:
             splits = [(list(self.dataset.ids), list(test_dataset.ids))] * len(seeds)
             source = test_dataset
-        trains = self._load_each([train_ids for train_ids, _ in splits], self.dataset)
-        tests = self._load_each([test_ids for _, test_ids in splits], source)
+        train_lists, test_lists = [train for train, _ in splits], [test for _, test in splits]
+        if source is self.dataset:  # one seed's test episodes are another's training episodes: read them once
+            loaded = self._load_each([*train_lists, *test_lists], source)
+            trains, tests = loaded[: len(seeds)], loaded[len(seeds) :]
+        else:
+            trains, tests = self._load_each(train_lists, self.dataset), self._load_each(test_lists, source)
         train_classes, test_classes = None, list(source.classes)
         if binary_normal is not None:
             train_normal = binary_training_class(binary_normal, self.dataset.classes, class_map)
             trains, train_classes = [binary_labels(t, train_normal) for t in trains], [train_normal, FAILURE]
             test_classes = [binary_normal, FAILURE]
-        before = self._extracted()
-        start = time.perf_counter()
         contexts = [self.context(seed, classes=train_classes) for seed in seeds]
-        type(methods[0]).fit_together(methods, trains, contexts)
-        share = 1 / len(methods)
-        fit = FitTiming((time.perf_counter() - start) * share, (self._extracted() - before) * share)
+        fit = self._timed(lambda: type(methods[0]).fit_together(methods, trains, contexts), len(methods))
         results = []
         for method, seed, (train_ids, test_ids), test in zip(methods, seeds, splits, tests, strict=True):
             if binary_normal is not None:

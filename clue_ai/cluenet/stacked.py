@@ -59,9 +59,8 @@ Only the CPU is supported: on CUDA the single fit draws its masks from the CUDA 
 
 from __future__ import annotations
 
-import contextlib
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -69,7 +68,7 @@ from sklearn.metrics import f1_score
 from torch import nn
 
 from clue_ai.cluenet.network import PROPRIO_WIDTH, ClueAINet, frame_attention
-from clue_ai.cluenet.training import ModelInputs, TrainConfig, class_weights
+from clue_ai.cluenet.training import ModelInputs, TrainConfig, class_weights, deterministic
 
 # parameters stacked [M, ...]; every other parameter (the convolutions) stays per model
 STACKED = (
@@ -143,20 +142,6 @@ def can_stack(nets: Sequence[ClueAINet], inputs: Sequence[ModelInputs], configs:
     if len(set(batches)) > 1:
         return f"different number of mini-batches per epoch: {batches}"
     return None
-
-
-@contextlib.contextmanager
-def _deterministic() -> Iterator[None]:
-    """The kernel settings :func:`~clue_ai.cluenet.training.seeded` gives the single fit, restored afterwards."""
-    previous = torch.are_deterministic_algorithms_enabled()
-    previous_fill = torch.utils.deterministic.fill_uninitialized_memory
-    torch.use_deterministic_algorithms(True, warn_only=True)
-    torch.utils.deterministic.fill_uninitialized_memory = False
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(previous)
-        torch.utils.deterministic.fill_uninitialized_memory = previous_fill
 
 
 LOOP_NUMEL = 1 << 20
@@ -430,7 +415,7 @@ def train_stacked(
     draw = _Masks(net, n_streams)
     n_batches = math.ceil(len(targets[0]) / config.batch_size)
     try:
-        with _deterministic():
+        with deterministic():
             stack = _Stack(nets, device)
             optimiser = torch.optim.Adam(stack.parameters(), lr=config.lr, fused=True)
             for epoch in range(config.epochs):

@@ -92,8 +92,8 @@ def standardise(net: ClueAINet, inputs: ModelInputs) -> None:
 
 
 @contextlib.contextmanager
-def seeded(seed: int) -> Iterator[None]:
-    """Seed torch's RNG (init, dropout) and use deterministic kernels, restoring both afterwards.
+def deterministic() -> Iterator[None]:
+    """Deterministic kernels for the duration, restored afterwards (every fit, alone or stacked, runs under it).
 
     Deterministic mode would also fill every ``torch.empty`` with NaN, a guard against reading
     uninitialised memory that the network never does; it is switched off because it doubled the
@@ -102,16 +102,22 @@ def seeded(seed: int) -> Iterator[None]:
     previous = torch.are_deterministic_algorithms_enabled()
     previous_fill = torch.utils.deterministic.fill_uninitialized_memory
     os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.utils.deterministic.fill_uninitialized_memory = False
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(previous)
+        torch.utils.deterministic.fill_uninitialized_memory = previous_fill
+
+
+@contextlib.contextmanager
+def seeded(seed: int) -> Iterator[None]:
+    """Seed torch's RNG (init, dropout) and use deterministic kernels, restoring both afterwards."""
     devices = list(range(torch.cuda.device_count()))
-    with torch.random.fork_rng(devices=devices):
+    with torch.random.fork_rng(devices=devices), deterministic():
         torch.manual_seed(seed)
-        torch.use_deterministic_algorithms(True, warn_only=True)
-        torch.utils.deterministic.fill_uninitialized_memory = False
-        try:
-            yield
-        finally:
-            torch.use_deterministic_algorithms(previous)
-            torch.utils.deterministic.fill_uninitialized_memory = previous_fill
+        yield
 
 
 @dataclass(frozen=True)
