@@ -96,6 +96,25 @@ def test_fit_together_falls_back_to_one_by_one_with_a_hold_out(dataset_root, sta
     np.testing.assert_array_equal(alone.evaluations[0].proba, together[0].evaluations[0].proba)
 
 
+def test_models_that_cannot_stack_train_one_by_one_from_inputs_read_once(dataset_root, stacked_calls, monkeypatch):
+    pipeline = _pipeline(dataset_root)
+    params = [PARAMS, {**PARAMS, "batch_size": 3}]  # different batch sizes: can_stack refuses
+    alone = [pipeline.run(ClueAI(p), seed, 0.4) for p, seed in zip(params, [1, 2], strict=True)]
+    prepared: list[int] = []
+    original = ClueAI._training_inputs
+
+    def counting(self, train, ctx):
+        prepared.append(ctx.seed)
+        return original(self, train, ctx)
+
+    monkeypatch.setattr(ClueAI, "_training_inputs", counting)
+    together = pipeline.run_together([ClueAI(p) for p in params], [1, 2], 0.4)
+    assert stacked_calls == [] and prepared == [1, 2]  # not stacked, and each model's inputs built once
+    for one, many in zip(alone, together, strict=True):
+        np.testing.assert_array_equal(one.evaluations[0].proba, many.evaluations[0].proba)
+        assert [h["loss"] for h in one.method.history] == [h["loss"] for h in many.method.history]
+
+
 def test_fit_together_refuses_mixed_methods(dataset_root):
     class Other(ClueAI):
         name = "other-clue-ai"

@@ -18,7 +18,7 @@ model trained on ImageNet features never silently gets random features).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -211,26 +211,34 @@ class ClueAI(Method):
         its own fit; one by one where they cannot be stacked (a validation set or hold-out, a tuner's report,
         different architectures or batch counts: the reason is logged)."""
         models: list[ClueAI] = list(methods)  # fit_together checked they are all of this class
-        reason = None
         if any(
             m.params.validation_fraction > 0 or c.validation or c.report for m, c in zip(models, contexts, strict=True)
         ):
-            reason = "validation episodes or a tuner's report need one fit at a time"
-        else:
-            prepared = [m._training_inputs(t, c) for m, t, c in zip(models, trains, contexts, strict=True)]
-            inputs, targets = [i for i, _ in prepared], [t for _, t in prepared]
-            states = []
-            for model, model_inputs, ctx in zip(models, inputs, contexts, strict=True):
-                with seeded(ctx.seed):
-                    model._start_network(model_inputs, ctx)
-                    states.append(torch.get_rng_state())  # where its single fit's dropout draws would start
-            configs = [m._train_config(c) for m, c in zip(models, contexts, strict=True)]
-            nets = [m.network for m in models]
-            reason = can_stack(nets, inputs, configs)
-        if reason is not None:
             if len(models) > 1:
-                contexts[0].logger.info("clue-ai: fitting %d models one by one: %s", len(models), reason)
+                contexts[0].logger.info(
+                    "clue-ai: fitting %d models one by one: validation episodes or a tuner's report need one fit at a "
+                    "time",
+                    len(models),
+                )
             super()._fit_together(methods, trains, contexts)
+            return
+        prepared = [m._training_inputs(t, c) for m, t, c in zip(models, trains, contexts, strict=True)]
+        inputs, targets = [i for i, _ in prepared], [t for _, t in prepared]
+        states = []
+        for model, model_inputs, ctx in zip(models, inputs, contexts, strict=True):
+            with seeded(ctx.seed):
+                model._start_network(model_inputs, ctx)
+                states.append(torch.get_rng_state())  # where its single fit's dropout draws would start
+        configs = [m._train_config(c) for m, c in zip(models, contexts, strict=True)]
+        nets = [m.network for m in models]
+        reason = can_stack(nets, inputs, configs)
+        if reason is not None:  # each prepared network trains as its single fit would, from its own RNG state
+            contexts[0].logger.info("clue-ai: fitting %d models one by one: %s", len(models), reason)
+            for m, model in enumerate(models):
+                ctx = contexts[m]
+                with seeded(ctx.seed), ctx.progress("training clue-ai", model.params.epochs) as advance:
+                    torch.set_rng_state(states[m])
+                    training.train(nets[m], inputs[m], targets[m], configs[m], model._epoch_recorder(ctx, advance))
             return
 
         def on_epoch(model: int, epoch: int, loss: float, train_f1: float) -> None:
@@ -270,6 +278,15 @@ class ClueAI(Method):
     def _record_epoch(self, record: dict[str, float], ctx: MethodContext) -> None:
         self.history.append(record)
         ctx.logger.info("epoch %d: %s", record["epoch"], record)
+
+    def _epoch_recorder(self, ctx: MethodContext, advance) -> Callable[[int, float, float], None]:
+        """``training.train``'s per-epoch callback for a fit without validation: record the epoch, advance the bar."""
+
+        def on_epoch(epoch: int, loss: float, train_f1: float) -> None:
+            self._record_epoch({"epoch": epoch, "loss": loss, "train_f1": train_f1}, ctx)
+            advance()
+
+        return on_epoch
 
     def _build(self) -> ClueAINet:
         p = self.params
