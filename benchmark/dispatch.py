@@ -11,6 +11,7 @@ taking them all.
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Iterator, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
@@ -37,6 +38,17 @@ class DispatchCounts:
     removed_unfinished: int = 0
 
 
+@dataclass(frozen=True)
+class RunOutcome:
+    """What became of one handed-out run: its error (None: it succeeded, or needed no executing), and for a run
+    executed here the wall seconds its batch took, shared equally by the batch's runs (None for a run skipped,
+    copied or left to another process)."""
+
+    run: RunConfig
+    error: str | None = None
+    seconds: float | None = None
+
+
 @dataclass
 class SpecDispatch:
     """One spec's pending runs on one store: claimed, re-checked, copied or submitted, released."""
@@ -57,14 +69,14 @@ class SpecDispatch:
     def __post_init__(self) -> None:
         self.elsewhere = self.run_store.finished_by_hash()
 
-    def execute(self, pending: list[RunConfig], executor: RunExecutor) -> Iterator[tuple[RunConfig, str | None]]:
-        """Yield ``(run, error-or-None)`` for every pending run, at most ``executor.capacity`` batches in flight.
+    def execute(self, pending: list[RunConfig], executor: RunExecutor) -> Iterator[RunOutcome]:
+        """Yield a :class:`RunOutcome` for every pending run, at most ``executor.capacity`` batches in flight.
 
         A batch is one run, or up to ``fit_together`` seeds of one variant whose method trains models together
         (:meth:`~clue_ai.methods.Method.trains_together`), executed as one task (:func:`execute_runs`)."""
         claims = self.run_store.claims
         queue = list(pending)
-        in_flight: dict[Future, list[tuple[RunConfig, str]]] = {}
+        in_flight: dict[Future, tuple[float, list[tuple[RunConfig, str]]]] = {}  # submitted when, its runs
         while queue or in_flight:
             while queue and len(in_flight) < executor.capacity:
                 batch = []
@@ -72,27 +84,30 @@ class SpecDispatch:
                     claim = claims.acquire(self.experiment_id, run.config_hash)
                     if claim is None:  # another live process is on it
                         self.counts.claimed_elsewhere += 1
-                        yield run, None
+                        yield RunOutcome(run)
                         continue
                     env = self._prepare(run)
                     if env is None:  # recorded meanwhile, or copied from another spec
                         claims.release(claim)
-                        yield run, None
+                        yield RunOutcome(run)
                         continue
                     batch.append((run, claim, env))
                 if batch:
                     runs, envs = [r for r, _, _ in batch], [e for _, _, e in batch]
-                    in_flight[executor.submit(execute_runs, runs, envs)] = [(r, c) for r, c, _ in batch]
+                    future = executor.submit(execute_runs, runs, envs)
+                    in_flight[future] = (time.monotonic(), [(r, c) for r, c, _ in batch])
             if not in_flight:
                 continue
             finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
             for future in finished:
                 error = future.exception()
-                for run, claim in in_flight.pop(future):
+                submitted, runs_claimed = in_flight.pop(future)
+                seconds = (time.monotonic() - submitted) / len(runs_claimed)
+                for run, claim in runs_claimed:
                     claims.release(claim)
                     if error is None:
                         self.counts.executed += 1
-                    yield run, None if error is None else f"{type(error).__name__}: {error}"
+                    yield RunOutcome(run, None if error is None else f"{type(error).__name__}: {error}", seconds)
 
     def _next_batch(self, queue: list[RunConfig]) -> list[RunConfig]:
         """Take the next run off ``queue``, with the later seeds of its variant when they are fitted together."""
@@ -148,4 +163,4 @@ class SpecDispatch:
         return str(self.seeds_planned.get(run.variant, 0))
 
 
-__all__ = ["DispatchCounts", "SpecDispatch"]
+__all__ = ["DispatchCounts", "RunOutcome", "SpecDispatch"]

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from benchmark.datasets import SimulationProgress, unconfigured
-from benchmark.dispatch import DispatchCounts, SpecDispatch
+from benchmark.dispatch import DispatchCounts, RunOutcome, SpecDispatch
 from benchmark.executors import run_executor
 from benchmark.plan import RunConfig, plan
 from benchmark.settings import BenchOptions
@@ -56,11 +56,11 @@ def git_commit() -> str:
 def run_specs(
     specs: Sequence[ExperimentSpec],
     options: BenchOptions,
-    on_run_done: Callable[[RunConfig, str | None], None] | None = None,
+    on_run_done: Callable[[RunOutcome], None] | None = None,
     progress: SimulationProgress | None = None,
     on_planned: Callable[[list[RunConfig]], None] | None = None,
 ) -> BenchResult:
-    """Plan every spec, then skip, copy and execute spec by spec; ``on_planned(runs)``, ``on_run_done(run, error)``.
+    """Plan every spec, then skip, copy and execute spec by spec; ``on_planned(runs)``, ``on_run_done(outcome)``.
 
     Every spec is planned first (simulating a missing dataset, reported to ``progress``), so
     ``on_planned`` gets the whole reproduction's runs to do, in the order they are handed out, and a
@@ -115,19 +115,20 @@ def run_specs(
                 normal,
                 profile.fit_together,
             )
-            for run, error in dispatch.execute(pending, executor):
-                if error is not None:
-                    result.failures.append(RunFailure(run, error))
+            for outcome in dispatch.execute(pending, executor):
+                run = outcome.run
+                if outcome.error is not None:
+                    result.failures.append(RunFailure(run, outcome.error))
                     log.error(
                         "run failed: %s seed %s of %s (%s): %s",
                         run.variant,
                         run.seed,
                         run.spec_name,
                         run.config_hash,
-                        error,
+                        outcome.error,
                     )
                 if on_run_done:
-                    on_run_done(run, error)
+                    on_run_done(outcome)
     finally:
         executor.close()
         run_store.claims.close()

@@ -1,20 +1,30 @@
-"""What each planned run is expected to cost, so that the runs' progress bar knows noise runs are larger.
+"""What each planned run is expected to cost, so that the runs' progress bar can say how long is left.
 
-A run's work is 1 (fit on clean features, predict the clean test set: an average run) plus, for each
-noisy test level, :data:`NOISY_LEVEL_WORK` times the share of its test set whose corrupted frames no run
-planned before it extracts. The corrupted recording is one per (episode, frame, p), shared by every
-seed and method with the same backbone (:mod:`clue_ai.preprocess`), so the first seed of a level pays
-for its whole test set, a later seed only for the episodes no earlier seed tested — ``(1 - test_size)^k``
-of them after ``k`` seeds, the splits being independent draws — and another variant on the same backbone,
-seed and split nothing. A method without a backbone (no resolved weights) reads its noisy frames at the
-cost of clean ones.
+**Before any run has finished** a run's work is a prior, in average runs: 1 (fit on clean features, predict
+the clean test set) plus, for each noisy test level, :data:`NOISY_LEVEL_WORK` times the share of its test set
+whose corrupted frames no run planned before it extracts. The corrupted recording is one per (episode, frame,
+p), shared by every seed and method with the same backbone (:mod:`clue_ai.preprocess`), so the first seed of a
+level pays for its whole test set, a later seed only for the episodes no earlier seed tested —
+``(1 - test_size)^k`` of them after ``k`` seeds, the splits being independent draws — and another variant on
+the same backbone, seed and split nothing. A method without a backbone (no resolved weights) reads its noisy
+frames at the cost of clean ones. A run a later spec plans again (the same config hash) is copied from the
+first, not trained: :data:`COPY_WORK`.
+
+**As runs finish** (:class:`RunningEstimate`) the work is counted in seconds of run time: a run executed here
+adds the seconds it took, and every pending run is re-estimated as its prior times the seconds per unit of
+prior that its own variant's finished runs took (its seeds cost about the same), or, for a variant none of
+whose runs has finished, that all finished runs took. Runs of one variant can cost 20 times those of another
+(a ResNet101 map without pooling against a pooled one; FINO-Net's convolutions against an HMM): weighed
+equally, the standard reproduction's ETA said 1.9 minutes with 18 to go.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
+from benchmark.dispatch import RunOutcome
 from benchmark.plan import RunConfig
 
 NOISY_LEVEL_WORK = 1.5
@@ -23,6 +33,16 @@ demo on a CPU without bf16 units: its last 14 runs, with the noise sweep's 24 no
 levels, each then extracted per seed), took about 10 of its 23 minutes, the 74 runs before them 13: the
 noisy sets came to about 0.27 min each, an average run to 0.18."""
 
+COPY_WORK = 1 / 64
+"""A run copied from another spec's record (its metrics and artifacts, no training), in average runs."""
+
+RunKey = tuple[str, str]
+"""A planned run: its spec and config hash (two specs may plan one config: the second copies it)."""
+
+
+def run_key(run: RunConfig) -> RunKey:
+    return run.spec_name, run.config_hash
+
 
 def _extraction(run: RunConfig) -> str:
     """What decides a run's noisy test features, and which episodes it tests (the split: seed aside)."""
@@ -30,11 +50,16 @@ def _extraction(run: RunConfig) -> str:
     return json.dumps(fields, sort_keys=True, default=str)
 
 
-def run_work(runs: Sequence[RunConfig]) -> dict[str, float]:
-    """Each run's expected work by config hash, for runs that execute in the order given (see the module doc)."""
+def run_work(runs: Sequence[RunConfig]) -> dict[RunKey, float]:
+    """Each run's prior work (see the module doc), for runs that execute in the order given."""
     seeds_seen: dict[tuple[str, float], set[int]] = {}
-    work: dict[str, float] = {}
+    planned: set[str] = set()
+    work: dict[RunKey, float] = {}
     for run in runs:
+        if run.config_hash in planned:  # a later spec's copy of a run planned before it
+            work[run_key(run)] = COPY_WORK
+            continue
+        planned.add(run.config_hash)
         cost = 1.0
         tested = 1.0 if run.test_dataset_fingerprint else run.test_size  # a cross-dataset run tests every episode
         noisy = [p for p in run.test_noise if p > 0] if run.weights else []
@@ -43,9 +68,53 @@ def run_work(runs: Sequence[RunConfig]) -> dict[str, float]:
             if run.seed not in seeds:
                 cost += NOISY_LEVEL_WORK * (1.0 - tested) ** len(seeds)
                 seeds.add(run.seed)
-        # in 64ths of a run: binary fractions add up exactly, so the bar ends at its total in any order of finishing
-        work.setdefault(run.config_hash, round(cost * 64) / 64)  # planned twice (a later spec copies it): the first
+        work[run_key(run)] = cost
     return work
 
 
-__all__ = ["NOISY_LEVEL_WORK", "run_work"]
+@dataclass
+class RunningEstimate:
+    """The reproduction's work, done and left, re-estimated from the seconds its finished runs took.
+
+    ``done`` and :meth:`total` are in seconds of run time once a run executed here has finished (before, in
+    units of prior: nothing is done yet); a progress bar on them gives an ETA of the work left at the rate
+    seen so far (run-seconds per wall second: about the number of workers)."""
+
+    runs: Sequence[RunConfig]
+    done: float = 0.0
+    _prior: dict[RunKey, float] = field(init=False)
+    _pending: dict[RunKey, RunConfig] = field(init=False)
+    _by_variant: dict[str, list[float]] = field(init=False, default_factory=dict)  # [seconds, prior] finished
+    _overall: list[float] = field(init=False, default_factory=lambda: [0.0, 0.0])
+
+    def __post_init__(self) -> None:
+        self._prior = run_work(self.runs)
+        self._pending = {run_key(run): run for run in self.runs}
+
+    def finished(self, outcome: RunOutcome) -> float:
+        """Count a finished run in; returns the work it adds to what is done."""
+        key = run_key(outcome.run)
+        self._pending.pop(key, None)
+        if outcome.seconds is None or outcome.error is not None:  # skipped, copied or failed: no time to learn
+            return 0.0
+        prior = self._prior.get(key, 1.0)
+        for seen in (self._by_variant.setdefault(outcome.run.variant_hash, [0.0, 0.0]), self._overall):
+            seen[0] += outcome.seconds
+            seen[1] += prior
+        self.done += outcome.seconds
+        return outcome.seconds
+
+    def left(self) -> float:
+        """The pending runs' expected work: each its prior times its variant's (or all runs') seconds per prior."""
+        overall = self._overall[0] / self._overall[1] if self._overall[1] else 1.0
+        left = 0.0
+        for key, run in self._pending.items():
+            seconds, prior = self._by_variant.get(run.variant_hash, (0.0, 0.0))
+            left += self._prior[key] * (seconds / prior if prior else overall)
+        return left
+
+    def total(self) -> float:
+        return self.done + self.left()
+
+
+__all__ = ["COPY_WORK", "NOISY_LEVEL_WORK", "RunningEstimate", "run_key", "run_work"]

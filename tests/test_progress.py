@@ -94,10 +94,61 @@ def _run(seed: int, variant: str = "full", noise: tuple[float, ...] = (0.0, 0.5)
 
 
 def test_a_noisy_level_costs_its_test_frames_once_per_episode_not_once_per_seed_and_method():
-    from benchmark.work import NOISY_LEVEL_WORK, run_work
+    from benchmark.work import NOISY_LEVEL_WORK, run_key, run_work
 
     runs = [_run(0), _run(1), _run(2), _run(0, "vision"), _run(1, "vision"), _run(0, "clean", noise=(0.0,))]
     runs.append(_run(0, "no backbone", weights={}))
-    work = [run_work(runs)[r.config_hash] for r in runs]
+    work = [run_work(runs)[run_key(r)] for r in runs]
     first, halves = 1 + NOISY_LEVEL_WORK, [1 + NOISY_LEVEL_WORK / 2, 1 + NOISY_LEVEL_WORK / 4]
     assert work == pytest.approx([first, *halves, 1.0, 1.0, 1.0, 1.0])  # a later seed: the episodes not yet tested
+
+
+def test_a_run_a_later_spec_plans_again_is_priced_as_a_copy():
+    from benchmark.work import COPY_WORK, run_key, run_work
+
+    first = _run(0, noise=(0.0,))
+    again = first.model_copy(update={"spec_name": "detection"})  # the same config hash, planned by a later spec
+    assert again.config_hash == first.config_hash
+    work = run_work([first, again])
+    assert work[run_key(first)] == 1.0 and work[run_key(again)] == COPY_WORK
+
+
+def test_the_estimate_learns_each_variants_cost_from_its_finished_runs():
+    from benchmark.dispatch import RunOutcome
+    from benchmark.work import RunningEstimate
+
+    heavy, light, unseen = ([_run(s, v, noise=(0.0,)) for s in range(3)] for v in ("heavy", "light", "unseen"))
+    estimate = RunningEstimate([*heavy, *light, *unseen])
+    assert estimate.total() == 9.0  # priors only: nine average runs
+    assert estimate.finished(RunOutcome(heavy[0], seconds=300.0)) == 300.0
+    assert estimate.finished(RunOutcome(light[0], seconds=10.0)) == 10.0
+    # the heavy variant's two seeds left cost what its first did, the light one's likewise; a variant with no
+    # run finished costs what finished runs cost on average (310 s for two average runs)
+    assert estimate.left() == pytest.approx(2 * 300 + 2 * 10 + 3 * 155)
+    assert estimate.finished(RunOutcome(heavy[1])) == 0.0  # skipped or copied: nothing to time
+    assert estimate.finished(RunOutcome(heavy[2], error="boom", seconds=5.0)) == 0.0  # failed: not learnt from
+    assert estimate.done == 310.0 and estimate.total() == pytest.approx(310 + 2 * 10 + 3 * 155)
+
+
+def test_the_eta_follows_a_re_estimated_total():
+    bar, out, clock = _bar_to_a_file()
+    runs = Ticker(bar, bar.add_task("runs", total=None))
+    runs.start(4.0, count=4)  # four average runs, in units of prior
+    clock[0] = 60.0
+    runs(30.0, total=300.0)  # the first took 30 s of run time: the other three are now expected at 90 s each
+    assert out.getvalue().strip().splitlines()[-1] == "runs: 1/4, 1.0 min elapsed, ETA 9.0 min"
+    clock[0] = 90.0
+    runs(0.0, total=300.0)  # a copied run: one more item, no work
+    assert bar.tasks[runs.task].fields["items"] == (2, 4) and bar.tasks[runs.task].completed == 30.0
+
+
+def test_a_terminals_bar_shows_the_same_eta_as_the_log_lines():
+    from clue_ai.cli.common import RemainingColumn
+
+    bar, _, clock = _bar_to_a_file()
+    runs = Ticker(bar, bar.add_task("runs", total=None))
+    runs.start(4.0, count=4)
+    assert RemainingColumn().render(bar.tasks[0]).plain == "-:--:--"  # nothing timed yet
+    clock[0] = 60.0
+    runs(30.0, total=300.0)
+    assert RemainingColumn().render(bar.tasks[0]).plain == "0:09:00"  # rich's own column: its 30 s window's rate

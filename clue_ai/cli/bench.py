@@ -28,20 +28,24 @@ def run_options(func):
 def _run(specs, options) -> bool:
     """Run the specs with a progress bar; print a summary; True when no run failed."""
     from benchmark.runner import run_specs
-    from benchmark.work import run_work
+    from benchmark.work import RunningEstimate
 
     out = state().out
-    work: dict[str, float] = {}
+    estimate: RunningEstimate | None = None
 
-    def planned(runs) -> None:  # the bar counts runs; its ETA weighs each by its expected cost (noisy levels)
-        work.update(run_work(runs))
-        advance.start(sum(work[run.config_hash] for run in runs), count=len(runs))
+    def planned(runs) -> None:  # the bar counts runs; its ETA weighs each by its cost, learnt as they finish
+        nonlocal estimate
+        estimate = RunningEstimate(runs)
+        advance.start(estimate.total(), count=len(runs))
+
+    def done(outcome) -> None:
+        advance(estimate.finished(outcome), total=estimate.total())
 
     with progress_bar("runs", None) as advance:
         result = run_specs(
             specs,
             options,
-            on_run_done=lambda run, error: advance(work.get(run.config_hash, 1.0)),
+            on_run_done=done,
             progress=advance.sibling("simulating episodes"),  # shown only when a profile dataset is simulated
             on_planned=planned,
         )

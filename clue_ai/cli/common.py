@@ -90,7 +90,7 @@ def progress_bar(description: str, total: int | None) -> Iterator[Ticker]:
         BarColumn(),
         CountColumn(),
         TimeElapsedColumn(),
-        TimeRemainingColumn(),
+        RemainingColumn(),
     ]
     with Progress(*columns, console=state().err, transient=False) as bar:
         yield Ticker(bar, bar.add_task(description, total=total))
@@ -104,6 +104,29 @@ def _count(task: Task) -> str:
     """``done/total`` of a task: of its items when it counts them apart from its work, else of its work."""
     done, total = task.fields.get("items", (task.completed, task.total))
     return f"{int(done)}/{int(total)}" if total is not None else f"{int(done)}/?"
+
+
+def eta_seconds(task: Task) -> float | None:
+    """The work left at the average rate since the work started (None before any of it is timed).
+
+    Not rich's windowed rate: a reproduction's runs finish seconds or minutes apart, and a rate over the last
+    30 s swings between them (:meth:`Ticker.start` says what is timed)."""
+    timed = task.completed - task.fields.get("resumed", 0.0)
+    if not task.total or not task.elapsed or timed <= 0:
+        return None
+    return task.elapsed / timed * max(task.total - task.completed, 0.0)
+
+
+class RemainingColumn(TimeRemainingColumn):
+    """Rich's time-remaining column, from :func:`eta_seconds`."""
+
+    def render(self, task: Task) -> Text:
+        eta = None if task.finished else eta_seconds(task)
+        if eta is None:
+            return Text("-:--:--" if not task.finished else "0:00:00", style="progress.remaining")
+        minutes, seconds = divmod(int(eta), 60)
+        hours, minutes = divmod(minutes, 60)
+        return Text(f"{hours}:{minutes:02d}:{seconds:02d}", style="progress.remaining")
 
 
 class CountColumn(MofNCompleteColumn):
@@ -126,15 +149,15 @@ class Ticker:
     bar: Progress
     task: TaskID
     _logged: float = 0
-    _resumed: float = 0  # work already done when it started: not timed, so not in the ETA's rate
 
-    def __call__(self, n: float = 1) -> None:
-        """``n`` more of the work done (with a ``count``: one more item, of cost ``n``)."""
+    def __call__(self, n: float = 1, total: float | None = None) -> None:
+        """``n`` more of the work done (with a ``count``: one more item, of cost ``n``); ``total``: the work's
+        size re-estimated (a reproduction learns its runs' costs as they finish)."""
         fields = self.bar.tasks[self.task].fields
         if "items" in fields:
-            done, total = fields["items"]
-            self.bar.update(self.task, items=(done + 1, total))
-        self.bar.advance(self.task, n)
+            done, count = fields["items"]
+            self.bar.update(self.task, items=(done + 1, count))
+        self.bar.update(self.task, advance=n, **({} if total is None else {"total": total}))
         if not self.bar.console.is_terminal and not self.bar.console.quiet:
             self._log_line()
 
@@ -142,12 +165,12 @@ class Ticker:
         """The work's size is known and it begins now, ``done`` of it already there (a resumed simulation).
 
         The clock restarts, so elapsed time and ETA measure this work, not what came before it
-        (planning, simulating a dataset). ``count``: the work is that many items of unequal cost
-        (runs), ``total`` their summed cost; the bar then shows items done of ``count``, its ETA the
-        cost left at the rate so far, and each call is one item of the cost it is given."""
-        fields = {} if count is None else {"items": (0, count)}
+        (planning, simulating a dataset), and what is already done is not timed. ``count``: the work is that
+        many items of unequal cost (runs), ``total`` their summed cost; the bar then shows items done of
+        ``count``, its ETA the cost left at the rate so far, and each call is one item of the cost it is given."""
+        fields = {"resumed": done} if count is None else {"items": (0, count), "resumed": done}
         self.bar.reset(self.task, total=total, completed=done, visible=True, **fields)
-        self._logged = self._resumed = done
+        self._logged = done
 
     def sibling(self, description: str) -> Ticker:
         """Another task on the same bar, hidden until it is :meth:`start`-ed."""
@@ -157,15 +180,15 @@ class Ticker:
         task = self.bar.tasks[self.task]
         if not task.total:
             return
-        step = max(1, int(task.total) // LOG_LINES)
+        step = max(1.0, task.total / LOG_LINES)
         if task.completed < task.total and task.completed - self._logged < step:
             return
         self._logged = task.completed
         elapsed = task.elapsed or 0.0
-        timed = task.completed - self._resumed
-        eta = elapsed / timed * (task.total - task.completed) if timed else float("nan")
+        eta = eta_seconds(task)
         self.bar.console.print(
-            f"{task.description}: {_count(task)}, {elapsed / 60:.1f} min elapsed, ETA {eta / 60:.1f} min",
+            f"{task.description}: {_count(task)}, {elapsed / 60:.1f} min elapsed, "
+            + ("ETA unknown" if eta is None else f"ETA {eta / 60:.1f} min"),
             markup=False,
             highlight=False,
         )
