@@ -42,11 +42,13 @@ class DispatchCounts:
 class RunOutcome:
     """What became of one handed-out run: its error (None: it succeeded, or needed no executing), and for a run
     executed here the wall seconds its batch took, shared equally by the batch's runs (None for a run skipped,
-    copied or left to another process)."""
+    copied or left to another process), and the seconds of it spent extracting training features (its
+    ``extract_seconds``: paid once, later seeds of the variant find the features in the store)."""
 
     run: RunConfig
     error: str | None = None
     seconds: float | None = None
+    extract_seconds: float = 0.0
 
 
 @dataclass
@@ -103,11 +105,13 @@ class SpecDispatch:
                 error = future.exception()
                 submitted, runs_claimed = in_flight.pop(future)
                 seconds = (time.monotonic() - submitted) / len(runs_claimed)
-                for run, claim in runs_claimed:
+                metrics = future.result() if error is None else [{} for _ in runs_claimed]
+                for (run, claim), run_metrics in zip(runs_claimed, metrics, strict=True):
                     claims.release(claim)
                     if error is None:
                         self.counts.executed += 1
-                    yield RunOutcome(run, None if error is None else f"{type(error).__name__}: {error}", seconds)
+                    failure = None if error is None else f"{type(error).__name__}: {error}"
+                    yield RunOutcome(run, failure, seconds, run_metrics.get("extract_seconds", 0.0))
 
     def _next_batch(self, queue: list[RunConfig]) -> list[RunConfig]:
         """Take the next run off ``queue``, with the later seeds of its variant when they are fitted together."""

@@ -13,9 +13,11 @@ first, not trained: :data:`COPY_WORK`.
 **As runs finish** (:class:`RunningEstimate`) the work is counted in seconds of run time: a run executed here
 adds the seconds it took, and every pending run is re-estimated as its prior times the seconds per unit of
 prior that its own variant's finished runs took (its seeds cost about the same), or, for a variant none of
-whose runs has finished, that all finished runs took. Runs of one variant can cost 20 times those of another
-(a ResNet101 map without pooling against a pooled one; FINO-Net's convolutions against an HMM): weighed
-equally, the standard reproduction's ETA said 1.9 minutes with 18 to go.
+whose runs has finished, the median variant's; each without the training features it extracted (the first
+seed on a backbone extracts them, the others read them from the store). Runs of one variant can cost 30
+times those of another (a ResNet101 map without pooling against vision alone, pooled; FINO-Net's
+convolutions against an HMM): weighed equally, the standard reproduction's ETA said 1.9 minutes with 18 to
+go, and the quick demo's 18 with 4 to go. A variant whose first seed has not finished is still a guess.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from benchmark.dispatch import RunOutcome
 from benchmark.plan import RunConfig
@@ -85,7 +89,6 @@ class RunningEstimate:
     _prior: dict[RunKey, float] = field(init=False)
     _pending: dict[RunKey, RunConfig] = field(init=False)
     _by_variant: dict[str, list[float]] = field(init=False, default_factory=dict)  # [seconds, prior] finished
-    _overall: list[float] = field(init=False, default_factory=lambda: [0.0, 0.0])
 
     def __post_init__(self) -> None:
         self._prior = run_work(self.runs)
@@ -98,15 +101,18 @@ class RunningEstimate:
         if outcome.seconds is None or outcome.error is not None:  # skipped, copied or failed: no time to learn
             return 0.0
         prior = self._prior.get(key, 1.0)
-        for seen in (self._by_variant.setdefault(outcome.run.variant_hash, [0.0, 0.0]), self._overall):
-            seen[0] += outcome.seconds
-            seen[1] += prior
+        recurring = max(outcome.seconds - outcome.extract_seconds, 0.0)  # what the variant's other seeds pay again
+        seen = self._by_variant.setdefault(outcome.run.variant_hash, [0.0, 0.0])
+        seen[0] += recurring
+        seen[1] += prior
         self.done += outcome.seconds
         return outcome.seconds
 
     def left(self) -> float:
-        """The pending runs' expected work: each its prior times its variant's (or all runs') seconds per prior."""
-        overall = self._overall[0] / self._overall[1] if self._overall[1] else 1.0
+        """The pending runs' expected work: each its prior times its variant's seconds per prior, or, for a variant
+        not seen yet, the median variant's (a few heavy variants would pull a mean over every run far up)."""
+        rates = [seconds / prior for seconds, prior in self._by_variant.values() if prior]
+        overall = float(np.median(rates)) if rates else 1.0
         left = 0.0
         for key, run in self._pending.items():
             seconds, prior = self._by_variant.get(run.variant_hash, (0.0, 0.0))

@@ -117,17 +117,20 @@ def test_the_estimate_learns_each_variants_cost_from_its_finished_runs():
     from benchmark.dispatch import RunOutcome
     from benchmark.work import RunningEstimate
 
-    heavy, light, unseen = ([_run(s, v, noise=(0.0,)) for s in range(3)] for v in ("heavy", "light", "unseen"))
-    estimate = RunningEstimate([*heavy, *light, *unseen])
-    assert estimate.total() == 9.0  # priors only: nine average runs
+    variants = ("heavy", "light", "medium", "unseen")
+    heavy, light, medium, unseen = ([_run(s, v, noise=(0.0,)) for s in range(3)] for v in variants)
+    estimate = RunningEstimate([*heavy, *light, *medium, *unseen])
+    assert estimate.total() == 12.0  # priors only: twelve average runs
     assert estimate.finished(RunOutcome(heavy[0], seconds=300.0)) == 300.0
-    assert estimate.finished(RunOutcome(light[0], seconds=10.0)) == 10.0
-    # the heavy variant's two seeds left cost what its first did, the light one's likewise; a variant with no
-    # run finished costs what finished runs cost on average (310 s for two average runs)
-    assert estimate.left() == pytest.approx(2 * 300 + 2 * 10 + 3 * 155)
+    assert estimate.finished(RunOutcome(light[0], seconds=50.0, extract_seconds=40.0)) == 50.0  # done: all of it
+    assert estimate.finished(RunOutcome(medium[0], seconds=20.0)) == 20.0
+    # each variant's two seeds left cost what its first did, less the features it extracted (the light one's
+    # other seeds find them in the store: 10 s each); a variant with no run finished costs what the median
+    # variant's runs cost (20 s of 300, 10 and 20; their mean, 110, is the heavy variant's pull)
+    assert estimate.left() == pytest.approx(2 * 300 + 2 * 10 + 2 * 20 + 3 * 20)
     assert estimate.finished(RunOutcome(heavy[1])) == 0.0  # skipped or copied: nothing to time
     assert estimate.finished(RunOutcome(heavy[2], error="boom", seconds=5.0)) == 0.0  # failed: not learnt from
-    assert estimate.done == 310.0 and estimate.total() == pytest.approx(310 + 2 * 10 + 3 * 155)
+    assert estimate.done == 370.0 and estimate.total() == pytest.approx(370 + 2 * 10 + 2 * 20 + 3 * 20)
 
 
 def test_the_eta_follows_a_re_estimated_total():
