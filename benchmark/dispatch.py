@@ -96,8 +96,9 @@ class SpecDispatch:
                     batch.append((run, claim, env))
                 if batch:
                     runs, envs = [r for r, _, _ in batch], [e for _, _, e in batch]
+                    submitted = time.monotonic()  # before: the inline executor runs the batch within submit
                     future = executor.submit(execute_runs, runs, envs)
-                    in_flight[future] = (time.monotonic(), [(r, c) for r, c, _ in batch])
+                    in_flight[future] = (submitted, [(r, c) for r, c, _ in batch])
             if not in_flight:
                 continue
             finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)

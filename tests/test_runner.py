@@ -451,14 +451,20 @@ def test_every_spec_is_planned_before_any_run_so_the_progress_total_is_the_whole
     result = run_specs(
         [load_spec(tiny_setup["spec"]), load_spec(second_path)],
         options,
-        on_run_done=lambda outcome: events.append(("done", outcome.run.spec_name, outcome.seconds)),
+        on_run_done=lambda o: events.append(("done", o.run.spec_name, o.seconds, o.run.config_hash)),
         on_planned=lambda runs: events.append(("planned", len(runs))),
     )
     assert result.planned == 6 and not result.failures
     assert events[0] == ("planned", 6) and [e for e in events if e[0] == "planned"] == [("planned", 6)]
     assert [e[1] for e in events[1:]] == ["tiny_hmm"] * 4 + ["tiny_second"] * 2  # still one spec after another
-    # the first spec's runs executed here, timed; the second spec copies its one variant's runs: not timed
-    assert all(e[2] > 0 for e in events[1:5]) and [e[2] for e in events[5:]] == [None, None]
+    # the first spec's runs executed here, each timed over at least its MLflow run's span (the inline executor
+    # runs it within submit); the second spec copies its one variant's runs: not timed
+    client = MlflowClient(options.resolved_tracking_uri)
+    experiment = client.get_experiment_by_name("tiny_hmm").experiment_id
+    for _, _, seconds, config_hash in events[1:5]:
+        (recorded,) = client.search_runs([experiment], f"tags.config_hash = '{config_hash}'")
+        assert seconds >= (recorded.info.end_time - recorded.info.start_time) / 1000
+    assert [e[2] for e in events[5:]] == [None, None]
 
 
 def test_unknown_profile_fails_before_creating_the_store(tiny_setup, tmp_path):
