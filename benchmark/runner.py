@@ -25,6 +25,7 @@ from benchmark.spec import ExperimentSpec
 from benchmark.threads import default_threads
 from benchmark.tracking import RunStore
 from benchmark.weights_policy import check_pretrained
+from benchmark.work import Recorded, recorded
 from clue_ai import __version__
 
 log = logging.getLogger("clue_ai.bench")
@@ -58,9 +59,10 @@ def run_specs(
     options: BenchOptions,
     on_run_done: Callable[[RunOutcome], None] | None = None,
     progress: SimulationProgress | None = None,
-    on_planned: Callable[[list[RunConfig]], None] | None = None,
+    on_planned: Callable[[list[RunConfig], Recorded], None] | None = None,
 ) -> BenchResult:
-    """Plan every spec, then skip, copy and execute spec by spec; ``on_planned(runs)``, ``on_run_done(outcome)``.
+    """Plan every spec, then skip, copy and execute spec by spec; ``on_planned(runs, recorded)``,
+    ``on_run_done(outcome)``.
 
     Every spec is planned first (simulating a missing dataset, reported to ``progress``), so
     ``on_planned`` gets the whole reproduction's runs to do, in the order they are handed out, and a
@@ -99,7 +101,9 @@ def run_specs(
             result.skipped += len(runs) - len(pending)
             planned.append((spec, runs, experiment_id, pending))
         if on_planned:
-            on_planned([run for *_, pending in planned for run in pending])
+            to_run = [run for *_, pending in planned for run in pending]
+            finished = run_store.finished_by_hash().values() if to_run else ()
+            on_planned(to_run, recorded(finished, {run.variant_hash for run in to_run}))
         for spec, runs, experiment_id, pending in planned:
             seeds = {label: sum(1 for r in runs if r.variant == label) for label in {r.variant for r in runs}}
             normal = spec.normal_class if spec.task == "detection" else None

@@ -17,14 +17,18 @@ whose runs has finished, the median variant's; each without the training feature
 seed on a backbone extracts them, the others read them from the store). Runs of one variant can cost 30
 times those of another (a ResNet101 map without pooling against vision alone, pooled; FINO-Net's
 convolutions against an HMM): weighed equally, the standard reproduction's ETA said 1.9 minutes with 18 to
-go, and the quick demo's 18 with 4 to go. A variant whose first seed has not finished is still a guess.
+go, and the quick demo's 18 with 4 to go. A resumed reproduction starts from what its store already records
+(:func:`recorded`: the executed runs of its variants, each taken as one average run, and the configs it
+will copy); a variant with
+no seed finished, here or before, is still a guess.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -54,13 +58,14 @@ def _extraction(run: RunConfig) -> str:
     return json.dumps(fields, sort_keys=True, default=str)
 
 
-def run_work(runs: Sequence[RunConfig]) -> dict[RunKey, float]:
-    """Each run's prior work (see the module doc), for runs that execute in the order given."""
+def run_work(runs: Sequence[RunConfig], finished: frozenset[str] = frozenset()) -> dict[RunKey, float]:
+    """Each run's prior work (see the module doc), for runs that execute in the order given; a run whose config
+    is ``finished`` in the store already (in another spec) is copied."""
     seeds_seen: dict[tuple[str, float], set[int]] = {}
-    planned: set[str] = set()
+    planned: set[str] = set(finished)
     work: dict[RunKey, float] = {}
     for run in runs:
-        if run.config_hash in planned:  # a later spec's copy of a run planned before it
+        if run.config_hash in planned:  # a copy of a run recorded, or planned before it by another spec
             work[run_key(run)] = COPY_WORK
             continue
         planned.add(run.config_hash)
@@ -76,6 +81,28 @@ def run_work(runs: Sequence[RunConfig]) -> dict[RunKey, float]:
     return work
 
 
+@dataclass(frozen=True)
+class Recorded:
+    """What the store already holds of a reproduction's work: by variant hash, ``(seconds, extract_seconds)`` of
+    its executed runs, and the config hashes finished (a pending run of one of them will be copied, not run)."""
+
+    costs: Mapping[str, Sequence[tuple[float, float]]] = field(default_factory=dict)
+    hashes: frozenset[str] = frozenset()
+
+
+def recorded(finished: Iterable[Any], variant_hashes: Iterable[str]) -> Recorded:
+    """What a store's finished seed runs (MLflow runs) say of the given variants: each executed run's duration and
+    training-feature extraction (copies took no training, so they say nothing), and every finished config."""
+    wanted, costs, hashes = set(variant_hashes), {}, set()
+    for run in finished:
+        hashes.add(run.data.tags["config_hash"])
+        variant = run.data.tags.get("variant_hash")
+        if variant in wanted and "copied_from" not in run.data.tags and run.info.end_time:
+            seconds = (run.info.end_time - run.info.start_time) / 1000
+            costs.setdefault(variant, []).append((seconds, run.data.metrics.get("extract_seconds", 0.0)))
+    return Recorded(costs, frozenset(hashes))
+
+
 @dataclass
 class RunningEstimate:
     """The reproduction's work, done and left, re-estimated from the seconds its finished runs took.
@@ -85,14 +112,18 @@ class RunningEstimate:
     seen so far (run-seconds per wall second: about the number of workers)."""
 
     runs: Sequence[RunConfig]
+    recorded: Recorded = field(default_factory=Recorded)  # what the store held before these runs
     done: float = 0.0
     _prior: dict[RunKey, float] = field(init=False)
     _pending: dict[RunKey, RunConfig] = field(init=False)
     _by_variant: dict[str, list[float]] = field(init=False, default_factory=dict)  # [seconds, prior] finished
 
     def __post_init__(self) -> None:
-        self._prior = run_work(self.runs)
+        self._prior = run_work(self.runs, self.recorded.hashes)
         self._pending = {run_key(run): run for run in self.runs}
+        for variant, costs in self.recorded.costs.items():
+            recurring = sum(max(seconds - extract, 0.0) for seconds, extract in costs)
+            self._by_variant[variant] = [recurring, float(len(costs))]
 
     def finished(self, outcome: RunOutcome) -> float:
         """Count a finished run in; returns the work it adds to what is done."""
@@ -123,4 +154,4 @@ class RunningEstimate:
         return self.done + self.left()
 
 
-__all__ = ["COPY_WORK", "NOISY_LEVEL_WORK", "RunningEstimate", "run_key", "run_work"]
+__all__ = ["COPY_WORK", "NOISY_LEVEL_WORK", "Recorded", "RunningEstimate", "recorded", "run_key", "run_work"]

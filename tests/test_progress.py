@@ -155,3 +155,19 @@ def test_a_terminals_bar_shows_the_same_eta_as_the_log_lines():
     clock[0] = 60.0
     runs(30.0, total=300.0)
     assert RemainingColumn().render(bar.tasks[0]).plain == "0:09:00"  # rich's own column: its 30 s window's rate
+
+
+def test_a_resumed_reproduction_starts_from_what_its_store_recorded():
+    from benchmark.dispatch import RunOutcome
+    from benchmark.work import COPY_WORK, Recorded, RunningEstimate
+
+    heavy, light = ([_run(s, v, noise=(0.0,)) for s in range(3, 5)] for v in ("heavy", "light"))
+    copy = _run(0, "heavy", noise=(0.0,)).model_copy(update={"spec_name": "time"})  # its config is recorded
+    costs = {heavy[0].variant_hash: [(310.0, 10.0), (300.0, 0.0)]}  # two seeds of the heavy variant ran before
+    estimate = RunningEstimate([*heavy, *light, copy], Recorded(costs, frozenset({copy.config_hash})))
+    # the heavy variant's seeds left cost what its recorded ones did, extraction aside; the light one, unseen,
+    # the median variant's: the heavy one's as yet
+    # (the copy of a recorded run: a copy's prior, at its variant's rate)
+    assert estimate.left() == pytest.approx(4 * 300 + COPY_WORK * 300)
+    estimate.finished(RunOutcome(light[0], seconds=20.0))
+    assert estimate.done == 20.0 and estimate.left() == pytest.approx(2 * 300 + 20 + COPY_WORK * 300)

@@ -452,7 +452,7 @@ def test_every_spec_is_planned_before_any_run_so_the_progress_total_is_the_whole
         [load_spec(tiny_setup["spec"]), load_spec(second_path)],
         options,
         on_run_done=lambda o: events.append(("done", o.run.spec_name, o.seconds, o.run.config_hash)),
-        on_planned=lambda runs: events.append(("planned", len(runs))),
+        on_planned=lambda runs, recorded: events.append(("planned", len(runs))),
     )
     assert result.planned == 6 and not result.failures
     assert events[0] == ("planned", 6) and [e for e in events if e[0] == "planned"] == [("planned", 6)]
@@ -465,6 +465,19 @@ def test_every_spec_is_planned_before_any_run_so_the_progress_total_is_the_whole
         (recorded,) = client.search_runs([experiment], f"tags.config_hash = '{config_hash}'")
         assert seconds >= (recorded.info.end_time - recorded.info.start_time) / 1000
     assert [e[2] for e in events[5:]] == [None, None]
+    # what a resumed reproduction would start its ETA from: the executed runs' costs, by variant, not the copies
+    from benchmark.tracking import RunStore
+    from benchmark.work import recorded
+
+    finished = RunStore(options.resolved_tracking_uri).finished_by_hash().values()
+    runs = client.search_runs([experiment], "tags.role = 'seed'")
+    store = recorded(finished, {r.data.tags["variant_hash"] for r in runs})
+    assert store.hashes == {r.data.tags["config_hash"] for r in runs}  # the copies' configs are the same
+    costs = store.costs
+    assert sorted(len(c) for c in costs.values()) == [2, 2]  # two variants of two seeds; the copies say nothing
+    for run in runs:
+        seconds = (run.info.end_time - run.info.start_time) / 1000
+        assert (seconds, run.data.metrics["extract_seconds"]) in costs[run.data.tags["variant_hash"]]
 
 
 def test_unknown_profile_fails_before_creating_the_store(tiny_setup, tmp_path):

@@ -33,9 +33,9 @@ def _run(specs, options) -> bool:
     out = state().out
     estimate: RunningEstimate | None = None
 
-    def planned(runs) -> None:  # the bar counts runs; its ETA weighs each by its cost, learnt as they finish
+    def planned(runs, recorded) -> None:  # the bar counts runs; its ETA weighs each by its cost, learnt as they finish
         nonlocal estimate
-        estimate = RunningEstimate(runs)
+        estimate = RunningEstimate(runs, recorded)
         advance.start(estimate.total(), count=len(runs))
 
     def done(outcome) -> None:
