@@ -19,8 +19,7 @@ times those of another (a ResNet101 map without pooling against vision alone, po
 convolutions against an HMM): weighed equally, the standard reproduction's ETA said 1.9 minutes with 18 to
 go, and the quick demo's 18 with 4 to go. A resumed reproduction starts from what its store already records
 (:func:`recorded`: the executed runs of its variants, each taken as one average run, and the configs it
-will copy); a variant with
-no seed finished, here or before, is still a guess.
+will copy); a variant with no seed finished, here or before, is still a guess.
 """
 
 from __future__ import annotations
@@ -33,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from benchmark.dispatch import RunOutcome
+from benchmark.perf.job import run_seconds
 from benchmark.plan import RunConfig
 
 NOISY_LEVEL_WORK = 1.5
@@ -98,8 +98,7 @@ def recorded(finished: Iterable[Any], variant_hashes: Iterable[str]) -> Recorded
         hashes.add(run.data.tags["config_hash"])
         variant = run.data.tags.get("variant_hash")
         if variant in wanted and "copied_from" not in run.data.tags and run.info.end_time:
-            seconds = (run.info.end_time - run.info.start_time) / 1000
-            costs.setdefault(variant, []).append((seconds, run.data.metrics.get("extract_seconds", 0.0)))
+            costs.setdefault(variant, []).append((run_seconds(run), run.data.metrics.get("extract_seconds", 0.0)))
     return Recorded(costs, frozenset(hashes))
 
 

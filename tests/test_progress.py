@@ -154,7 +154,7 @@ def test_a_terminals_bar_shows_the_same_eta_as_the_log_lines():
     assert RemainingColumn().render(bar.tasks[0]).plain == "-:--:--"  # nothing timed yet
     clock[0] = 60.0
     runs(30.0, total=300.0)
-    assert RemainingColumn().render(bar.tasks[0]).plain == "0:09:00"  # rich's own column: its 30 s window's rate
+    assert RemainingColumn().render(bar.tasks[0]).plain == "0:09:00"  # the log line's ETA, not a 30 s window's
 
 
 def test_a_resumed_reproduction_starts_from_what_its_store_recorded():

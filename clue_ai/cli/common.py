@@ -121,9 +121,9 @@ class RemainingColumn(TimeRemainingColumn):
     """Rich's time-remaining column, from :func:`eta_seconds`."""
 
     def render(self, task: Task) -> Text:
-        eta = None if task.finished else eta_seconds(task)
+        eta = 0.0 if task.finished else eta_seconds(task)
         if eta is None:
-            return Text("-:--:--" if not task.finished else "0:00:00", style="progress.remaining")
+            return Text("-:--:--", style="progress.remaining")
         minutes, seconds = divmod(int(eta), 60)
         hours, minutes = divmod(minutes, 60)
         return Text(f"{hours}:{minutes:02d}:{seconds:02d}", style="progress.remaining")
