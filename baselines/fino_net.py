@@ -66,6 +66,7 @@ import torch
 import torchvision.transforms.functional as tvf
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
+from torch.nn import functional as F
 
 from baselines.small_nets import inverse_frequency_weights, single_thread
 from clue_ai.data import Episode
@@ -148,6 +149,28 @@ def visual_side(image_size: int) -> int:
     return side
 
 
+class AudioCNN(nn.Sequential):
+    """Their ``AudioCNN``: MFCCs ``[B, time, n_mfcc]`` → a convolution over ``kernel`` frames × every coefficient →
+    ReLU → a ``kernel`` × 1 convolution → ReLU → max over time → ``[B, filters]``.
+
+    Both kernels span the whole coefficient axis, so both are 1-D convolutions over time, and they run as such:
+    ``conv1d`` on the ``Conv2d`` weights of their code (kept, so the state's keys and shapes are theirs) gives
+    the same forward pass and took 31 against 102 ms forward and backward at the standard profile's shapes
+    (8 episodes of 751 × 40, 32 filters; one thread), where ``conv2d`` spent 62 ms on a 32 × 40 kernel's backward.
+    """
+
+    def __init__(self, n_mfcc: int, filters: int, kernel: int):
+        super().__init__(
+            nn.Conv2d(1, filters, (kernel, n_mfcc)), nn.ReLU(), nn.Conv2d(filters, filters, (kernel, 1)), nn.ReLU()
+        )
+
+    def forward(self, mfcc: torch.Tensor) -> torch.Tensor:
+        first, relu, second, _ = self
+        x = relu(F.conv1d(mfcc.transpose(1, 2), first.weight.squeeze(1).transpose(1, 2), first.bias))  # [B, filters, t]
+        x = relu(F.conv1d(x, second.weight.squeeze(3), second.bias))
+        return F.adaptive_max_pool1d(x, 1).flatten(1)
+
+
 class _Net(nn.Module):
     """Visual branch (conv blocks + ConvLSTMs) and audio CNN, concatenated → dense → class logits."""
 
@@ -161,16 +184,8 @@ class _Net(nn.Module):
             self.blocks = nn.ModuleList(_block(a, b) for a, b in itertools.pairwise(sizes))
             self.lstms = nn.ModuleList(ConvLSTMCell(c, c) for c in p.channels)
             width += p.channels[-1] * visual_side(p.image_size) ** 2
-        self.audio = None
-        if "audio" in p.modalities:
-            self.audio = nn.Sequential(
-                nn.Conv2d(1, p.audio_filters, (p.audio_kernel, n_mfcc)),
-                nn.ReLU(),
-                nn.Conv2d(p.audio_filters, p.audio_filters, (p.audio_kernel, 1)),
-                nn.ReLU(),
-                nn.AdaptiveMaxPool2d(1),
-                nn.Flatten(),
-            )
+        self.audio = AudioCNN(n_mfcc, p.audio_filters, p.audio_kernel) if "audio" in p.modalities else None
+        if self.audio is not None:
             width += p.audio_filters
         self.head = nn.Sequential(
             nn.Linear(width, p.dense), nn.ReLU(), nn.Dropout(p.dropout), nn.Linear(p.dense, n_classes)
@@ -186,7 +201,7 @@ class _Net(nn.Module):
                 x = self.dropout(lstm(x.unflatten(0, (b, t))))
             parts.append(x[:, -1].flatten(1))
         if self.audio is not None:
-            parts.append(self.audio(mfcc.unsqueeze(1)))  # [B, 1, time, n_mfcc]
+            parts.append(self.audio(mfcc))
         return self.head(torch.cat(parts, dim=1))
 
 

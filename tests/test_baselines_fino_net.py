@@ -6,8 +6,10 @@ import dataclasses
 
 import numpy as np
 import pytest
+import torch
+from torch import nn
 
-from baselines.fino_net import arm_in_view, select_frames, visual_side
+from baselines.fino_net import AudioCNN, arm_in_view, select_frames, visual_side
 from clue_ai.errors import ConfigError, DataError
 from clue_ai.methods import Method, MethodContext, make_method
 from clue_ai.testing import check_method
@@ -107,6 +109,26 @@ def test_the_third_block_keeps_a_map():
     assert [visual_side(s) for s in (36, 40, 48, 64, 224)] == [1, 1, 2, 4, 24]  # 24: their 128×24×24 embedding
     with pytest.raises(ConfigError, match="image_size"):
         make_method("fino-net", {"image_size": 32})
+
+
+def test_audio_cnn_computes_their_conv2d_network_as_1d_convolutions():
+    torch.manual_seed(0)
+    audio = AudioCNN(n_mfcc=13, filters=6, kernel=5)
+    theirs = nn.Sequential(*audio, nn.AdaptiveMaxPool2d(1), nn.Flatten())  # their AudioCNN, the same modules
+    mfcc = torch.randn(3, 40, 13)
+    ours_out, their_out = audio(mfcc), theirs(mfcc[:, None])
+    torch.testing.assert_close(ours_out, their_out)
+    weights = torch.randn_like(ours_out)
+    ours_grads = torch.autograd.grad((ours_out * weights).sum(), list(audio.parameters()))
+    their_grads = torch.autograd.grad((their_out * weights).sum(), list(audio.parameters()))
+    for ours, their in zip(ours_grads, their_grads, strict=True):
+        torch.testing.assert_close(ours, their)
+    assert {k: tuple(v.shape) for k, v in audio.state_dict().items()} == {
+        "0.weight": (6, 1, 5, 13),
+        "0.bias": (6,),
+        "2.weight": (6, 6, 5, 1),
+        "2.bias": (6,),
+    }  # their Conv2d weights: a saved model loads
 
 
 def test_passes_check_method(tmp_path):
