@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from benchmark.datasets import open_checked
+from benchmark.memory import release_freed_heap
 from benchmark.plan import RunConfig
 from benchmark.records import detection_metrics, noise_key
 from benchmark.threads import apply_threads
@@ -89,6 +90,7 @@ def execute_runs(runs: list[RunConfig], envs: list[RunEnv]) -> list[dict[str, fl
     apply_threads(env.threads)
     run_store = RunStore(env.tracking_uri)
     with contextlib.ExitStack() as stack:
+        stack.callback(release_freed_heap)  # last, when the batch's arrays are freed: a large run's heap goes back
         run_ids = [
             stack.enter_context(_child_run(run_store, run, env, len(runs))) for run, env in zip(runs, envs, strict=True)
         ]

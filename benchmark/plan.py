@@ -87,6 +87,10 @@ def expand(
 ) -> list[RunConfig]:
     """The spec's runs under ``profile``: variants × seeds, parameters validated and completed with defaults.
 
+    Seed-major, the order they are handed out in: each round of seeds covers every variant, so two seeds of one
+    variant do not extract the same training features side by side, a progress estimate learns every variant's
+    cost in the first round, and a stopped reproduction has every row at some seeds rather than some at all.
+
     ``test_dataset`` is the (path, fingerprint) of a cross-dataset spec's test data; ``weights_of``
     resolves a configured method's pretrained weights (:meth:`Method.resolved_weights`), which are
     part of every run's identity: new checkpoints make the affected runs execute again.
@@ -100,13 +104,16 @@ def expand(
     explain = next((o.target_class for o in spec.outputs if o.kind == "gradcam"), None)
     if explain is not None and explain not in classes:
         raise ConfigError(f"spec {spec.name}: gradcam class {explain!r} is not one of the dataset's classes {classes}")
-    runs = []
+    variants = []
     for variant in spec.variants:
         method_name = spec.method_of(variant)
         validated = variant_params(spec, variant, profile)
-        params = validated.model_dump(mode="json")
-        weights = weights_of(get_method(method_name)(validated))
-        for seed in range(seeds):
+        variants.append(
+            (variant, method_name, validated.model_dump(mode="json"), weights_of(get_method(method_name)(validated)))
+        )
+    runs = []
+    for seed in range(seeds):
+        for variant, method_name, params, weights in variants:
             runs.append(
                 RunConfig(
                     spec_name=spec.name,

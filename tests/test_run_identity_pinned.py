@@ -116,3 +116,10 @@ def test_planned_runs_keep_their_hashes(tmp_path, spec):
     found = {(spec["name"], r.variant, r.seed): (r.config_hash, r.variant_hash) for r in runs}
     assert found == {key: value for key, value in PINNED.items() if key[0] == spec["name"]}
     assert {r.noise_seed for r in runs} == ({NOISE_SEED} if spec is NOISE else {None})
+
+
+def test_runs_are_planned_seed_by_seed_over_every_variant(tmp_path):
+    runs = _runs(tmp_path, COMPARATIVE)  # the order the dispatcher hands them out in (benchmark.plan.expand)
+    variants, seeds = list(dict.fromkeys(r.variant for r in runs)), sorted({r.seed for r in runs})
+    assert len(variants) > 1 and len(seeds) > 1
+    assert [(r.seed, r.variant) for r in runs] == [(seed, variant) for seed in seeds for variant in variants]

@@ -1,0 +1,57 @@
+"""Handing a worker's freed heap back to the system after a run that left it large.
+
+``nox -s demo`` and ``nox -s reproduce`` run with glibc's mmap off (``noxfile.ALLOCATOR_ENV``): large
+allocations come from the heap and stay there when freed, which makes a flattened-feature row's epoch
+1.6× faster than fresh, page-faulting mmaps (docs/model.md). The price is that a process keeps the
+largest heap any of its runs needed, and more through fragmentation: a pool worker of the standard
+reproduction that had run several ResNet w/o AP rows reached 11 GB, and two of them beside the test
+suite overran a 24 GB machine. So after each run a worker whose resident memory exceeds
+:data:`RELEASE_ABOVE` gives its free heap back (glibc's ``malloc_trim``); the next run faults in only
+what it uses again. An ordinary run stays below the line and pays nothing. Elsewhere than glibc this
+does nothing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import functools
+import gc
+import os
+from collections.abc import Callable
+
+RELEASE_ABOVE = 4 << 30
+"""Resident bytes after a run above which the freed heap is handed back (ordinary runs stay at 1–3 GB)."""
+
+
+def resident_bytes() -> int | None:
+    """This process's resident memory (Linux's ``/proc/self/statm``), or None where that cannot be read."""
+    try:
+        with open("/proc/self/statm") as statm:
+            return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    """glibc's ``malloc_trim``, or None in another C library."""
+    name = ctypes.util.find_library("c")
+    try:
+        trim = ctypes.CDLL(name).malloc_trim if name else None
+    except (OSError, AttributeError):  # not glibc
+        return None
+    if trim is not None:
+        trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return trim
+
+
+def release_freed_heap(above: int = RELEASE_ABOVE) -> bool:
+    """Give the heap's free memory back to the system if this process holds more than ``above`` bytes;
+    whether it did."""
+    resident, trim = resident_bytes(), _malloc_trim()
+    if resident is None or trim is None or resident <= above:
+        return False
+    gc.collect()  # what only a reference cycle still holds is freed first
+    trim(0)
+    return True
