@@ -38,7 +38,8 @@ BIN = SHARED_ENV / ("Scripts" if os.name == "nt" else "bin")
 INSTALLED = SHARED_ENV / "installed-pyproject.toml"  # the pyproject.toml the environment was installed from
 
 # glibc: serve large allocations from the heap and keep them, rather than a fresh mmap per allocation whose
-# pages fault in on first touch; CLUE-AI training allocates a 200 MB gradient each step (docs/model.md)
+# pages fault in on first touch; CLUE-AI training allocates a 200 MB gradient each step (docs/model.md).
+# benchmark.memory.ALLOCATOR_ENV, for the driving process (a local pool's workers get it from the driver)
 ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 << 30)}
 
 

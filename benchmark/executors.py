@@ -13,6 +13,7 @@ from collections.abc import Callable
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from typing import Any, Protocol
 
+from benchmark.memory import set_for_new_processes
 from benchmark.settings import BenchOptions
 
 
@@ -49,7 +50,8 @@ class InlineExecutor:
 
 
 class LocalProcessPool:
-    """``workers`` spawned processes on this machine (torch and forked OpenMP pools do not mix)."""
+    """``workers`` spawned processes on this machine (torch and forked OpenMP pools do not mix), started with the
+    allocator settings runs execute with (:mod:`benchmark.memory`), whether or not the driver was."""
 
     def __init__(self, workers: int):
         self.capacity = workers
@@ -57,6 +59,7 @@ class LocalProcessPool:
 
     def submit(self, fn: Callable[..., Any], /, *args: Any) -> Future:
         if self._pool is None:
+            set_for_new_processes()
             self._pool = ProcessPoolExecutor(max_workers=self.capacity, mp_context=multiprocessing.get_context("spawn"))
         return self._pool.submit(fn, *args)
 

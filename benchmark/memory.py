@@ -1,14 +1,17 @@
-"""Handing a worker's freed heap back to the system after a run that left it large.
+"""The C allocator runs execute with, and handing a worker's freed heap back after a run that left it large.
 
-``nox -s demo`` and ``nox -s reproduce`` run with glibc's mmap off (``noxfile.ALLOCATOR_ENV``): large
-allocations come from the heap and stay there when freed, which makes a flattened-feature row's epoch
-1.6× faster than fresh, page-faulting mmaps (docs/model.md). The price is that a process keeps the
-largest heap any of its runs needed, and more through fragmentation: a pool worker of the standard
-reproduction that had run several ResNet w/o AP rows reached 11 GB, and two of them beside the test
-suite overran a 24 GB machine. So after each run a worker whose resident memory exceeds
-:data:`RELEASE_ABOVE` gives its free heap back (glibc's ``malloc_trim``); the next run faults in only
-what it uses again. An ordinary run stays below the line and pays nothing. Elsewhere than glibc this
-does nothing.
+Runs execute with glibc's mmap off (:data:`ALLOCATOR_ENV`): large allocations come from the heap and
+stay there when freed, which makes a flattened-feature row's epoch 1.6× faster than fresh,
+page-faulting mmaps (docs/model.md). glibc reads the settings when a process starts, so a local pool
+puts them in the environment of the workers it spawns (:func:`set_for_new_processes`), and ``nox -s
+demo``/``reproduce`` set them for the driving process, where ``--workers 1`` runs execute.
+
+The price is that a process keeps the largest heap any of its runs needed, and more through
+fragmentation: a pool worker of the standard reproduction that had run several ResNet w/o AP rows
+reached 11 GB, and two of them beside the test suite overran a 24 GB machine. So after each run a
+process whose resident memory exceeds :data:`RELEASE_ABOVE` gives its free heap back (glibc's
+``malloc_trim``); the next run faults in only what it uses again. An ordinary run stays below the
+line and pays nothing. Elsewhere than glibc this does nothing.
 """
 
 from __future__ import annotations
@@ -20,8 +23,17 @@ import gc
 import os
 from collections.abc import Callable
 
+ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 << 30)}
+"""No mmap for large allocations, and no giving the heap back when it is freed (noxfile.py sets the same)."""
 RELEASE_ABOVE = 4 << 30
 """Resident bytes after a run above which the freed heap is handed back (ordinary runs stay at 1–3 GB)."""
+
+
+def set_for_new_processes() -> None:
+    """Put :data:`ALLOCATOR_ENV` in this process's environment, for the processes it starts from now on (this
+    one's allocator is set already); a value the user set wins."""
+    for name, value in ALLOCATOR_ENV.items():
+        os.environ.setdefault(name, value)
 
 
 def resident_bytes() -> int | None:

@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from benchmark.memory import _malloc_trim, release_freed_heap, resident_bytes
+from benchmark.executors import LocalProcessPool
+from benchmark.memory import ALLOCATOR_ENV, _malloc_trim, release_freed_heap, resident_bytes
 
 FREED_HEAP = """
 import numpy as np
@@ -38,3 +39,20 @@ def test_a_process_above_the_line_gives_its_freed_heap_back_and_one_below_keeps_
 
 def test_below_the_line_nothing_is_released():
     assert release_freed_heap(above=1 << 50) is False
+
+
+def _allocator_settings() -> dict[str, str | None]:
+    return {name: os.environ.get(name) for name in ALLOCATOR_ENV}
+
+
+def test_a_local_pool_starts_its_workers_with_the_run_allocator_unless_the_user_set_one(monkeypatch):
+    user, unset = list(ALLOCATOR_ENV)
+    monkeypatch.setenv(user, "65536")
+    monkeypatch.setenv(unset, "")
+    monkeypatch.delenv(unset)  # recorded, so the teardown restores the variable as it was
+    pool = LocalProcessPool(1)
+    try:
+        seen = pool.submit(_allocator_settings).result(timeout=300)
+    finally:
+        pool.close()
+    assert seen == {user: "65536", unset: ALLOCATOR_ENV[unset]}

@@ -17,7 +17,7 @@ them (:mod:`benchmark.perf.native`). A line on stderr says what is being measure
   fused Adam's 16 B read and 12 B written per parameter; the frames batch: ~9 passes of B·T·D·4 B:
   padding, dropout mask and product, the real-frame gather, the projection's forward and
   backward GEMMs). It runs in a child interpreter with glibc's mmap off for large allocations
-  (:data:`ALLOCATOR_ENV`, as ``nox -s demo``/``reproduce`` run it; otherwise every 200 MB gradient
+  (:data:`benchmark.memory.ALLOCATOR_ENV`, as runs execute; otherwise every 200 MB gradient
   is a fresh mmap that page-faults each step) and with a ``torch.profiler`` summary of one epoch;
   the same step with the LSTM's input projection in bf16 (``ClueAINet(projection="bf16")``; fp32
   master weights and Adam state) is timed beside it where the CPU has bf16 units;
@@ -51,6 +51,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from benchmark.memory import ALLOCATOR_ENV
 from benchmark.perf.limits import best_time, gemm_gflops, limits, stream_gb_per_s
 from benchmark.perf.native import auto_precision, bf16_units, extraction_rows, native_precisions, skipped
 from clue_ai.cluenet import ClueAI, ClueAINet
@@ -70,7 +71,6 @@ from clue_ai.features import (
 from clue_ai.methods import MethodContext
 from clue_ai.preprocess import PreprocessConfig
 
-ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 << 30)}  # as in noxfile.py
 SECTION_RESULTS = {
     "extraction": "backbones",
     "training": "training",
