@@ -13,7 +13,7 @@ from collections.abc import Callable
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from typing import Any, Protocol
 
-from benchmark.memory import set_for_new_processes
+from benchmark.memory import allocator_for_new_processes
 from benchmark.settings import BenchOptions
 
 
@@ -58,10 +58,12 @@ class LocalProcessPool:
         self._pool: ProcessPoolExecutor | None = None
 
     def submit(self, fn: Callable[..., Any], /, *args: Any) -> Future:
-        if self._pool is None:
-            set_for_new_processes()
-            self._pool = ProcessPoolExecutor(max_workers=self.capacity, mp_context=multiprocessing.get_context("spawn"))
-        return self._pool.submit(fn, *args)
+        with allocator_for_new_processes():  # a spawn-context pool starts its workers within submit
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(
+                    max_workers=self.capacity, mp_context=multiprocessing.get_context("spawn")
+                )
+            return self._pool.submit(fn, *args)
 
     def close(self) -> None:
         if self._pool is not None:

@@ -3,7 +3,7 @@
 Runs execute with glibc's mmap off (:data:`ALLOCATOR_ENV`): large allocations come from the heap and
 stay there when freed, which makes a flattened-feature row's epoch 1.6× faster than fresh,
 page-faulting mmaps (docs/model.md). glibc reads the settings when a process starts, so a local pool
-puts them in the environment of the workers it spawns (:func:`set_for_new_processes`), and ``nox -s
+puts them in the environment of the workers it spawns (:func:`allocator_for_new_processes`), and ``nox -s
 demo``/``reproduce`` set them for the driving process, where ``--workers 1`` runs execute.
 
 The price is that a process keeps the largest heap any of its runs needed, and more through
@@ -16,12 +16,13 @@ line and pays nothing. Elsewhere than glibc this does nothing.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import functools
 import gc
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 << 30)}
 """No mmap for large allocations, and no giving the heap back when it is freed (noxfile.py sets the same)."""
@@ -29,11 +30,17 @@ RELEASE_ABOVE = 4 << 30
 """Resident bytes after a run above which the freed heap is handed back (ordinary runs stay at 1–3 GB)."""
 
 
-def set_for_new_processes() -> None:
-    """Put :data:`ALLOCATOR_ENV` in this process's environment, for the processes it starts from now on (this
-    one's allocator is set already); a value the user set wins."""
-    for name, value in ALLOCATOR_ENV.items():
-        os.environ.setdefault(name, value)
+@contextlib.contextmanager
+def allocator_for_new_processes() -> Iterator[None]:
+    """:data:`ALLOCATOR_ENV` in this process's environment while the block runs, for the processes it starts (this
+    one's allocator is fixed already); a value the user set wins, and the environment is as before afterwards."""
+    added = {name: value for name, value in ALLOCATOR_ENV.items() if name not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for name in added:
+            os.environ.pop(name, None)
 
 
 def resident_bytes() -> int | None:

@@ -56,3 +56,4 @@ def test_a_local_pool_starts_its_workers_with_the_run_allocator_unless_the_user_
     finally:
         pool.close()
     assert seen == {user: "65536", unset: ALLOCATOR_ENV[unset]}
+    assert unset not in os.environ  # only the workers got it: this process's later children do not
