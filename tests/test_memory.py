@@ -28,9 +28,12 @@ def test_resident_bytes_reads_this_process():
 
 @pytest.mark.skipif(_malloc_trim() is None, reason="not glibc: there is no malloc_trim to call")
 def test_a_process_above_the_line_gives_its_freed_heap_back_and_one_below_keeps_it():
-    allocator = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 << 30)}  # reproduce's (noxfile.py)
     out = subprocess.run(
-        [sys.executable, "-c", FREED_HEAP], env={**os.environ, **allocator}, capture_output=True, text=True, check=True
+        [sys.executable, "-c", FREED_HEAP],
+        env={**os.environ, **ALLOCATOR_ENV},
+        capture_output=True,
+        text=True,
+        check=True,
     )
     held, below_released, after_below, above_released, after_above = out.stdout.split()
     assert below_released == "False" and int(after_below) > int(held) - (50 << 20)  # kept: under the line
