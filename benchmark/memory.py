@@ -22,7 +22,9 @@ import ctypes.util
 import functools
 import gc
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
+
+from clue_ai.environment import for_new_processes
 
 ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(16 << 30)}
 """No mmap for large allocations, and no giving the heap back when it is freed (noxfile.py sets the same)."""
@@ -30,17 +32,10 @@ RELEASE_ABOVE = 4 << 30
 """Resident bytes after a run above which the freed heap is handed back (ordinary runs stay at 1–3 GB)."""
 
 
-@contextlib.contextmanager
-def allocator_for_new_processes() -> Iterator[None]:
+def allocator_for_new_processes() -> contextlib.AbstractContextManager[None]:
     """:data:`ALLOCATOR_ENV` in this process's environment while the block runs, for the processes it starts (this
     one's allocator is fixed already); a value the user set wins, and the environment is as before afterwards."""
-    added = {name: value for name, value in ALLOCATOR_ENV.items() if name not in os.environ}
-    os.environ.update(added)
-    try:
-        yield
-    finally:
-        for name in added:
-            os.environ.pop(name, None)
+    return for_new_processes(ALLOCATOR_ENV)
 
 
 def resident_bytes() -> int | None:

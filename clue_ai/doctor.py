@@ -24,8 +24,6 @@ from urllib.parse import urlsplit
 from clue_ai.errors import ConfigError
 
 PACKAGES = ("torch", "torchvision", "mlflow", "optuna", "pybullet", "librosa", "numpy", "scikit-learn", "clue-ai")
-CPU_BF16_FLAGS = frozenset({"amx_bf16", "avx512_bf16"})
-"""/proc/cpuinfo flags of native bf16 arithmetic: without them oneDNN emulates bf16, slower than fp32."""
 
 
 def versions() -> dict[str, str | None]:
@@ -54,10 +52,10 @@ def cpu_info(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict[str, str]:
 
 
 def device_info() -> dict[str, Any]:
-    """The device the suite uses (``default_device``) and the fastest precision torch can run there."""
+    """The device the suite uses (``default_device``) and the precision ``precision: auto`` resolves to there."""
     import torch
 
-    from clue_ai.features.backbones import cxx_compiler, resolve_trunk_mode
+    from clue_ai.features.backbones import cpu_bf16_units, cxx_compiler, resolve_precision, resolve_trunk_mode
     from clue_ai.features.store import default_device
 
     device = default_device()
@@ -69,25 +67,23 @@ def device_info() -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
     }
+    precision = resolve_precision("auto", device)  # what the suite will run, not what the device could
     if device == "cuda":
         properties = torch.cuda.get_device_properties(0)
-        bf16 = torch.cuda.is_bf16_supported()
         info.update(
             gpu=properties.name,
             gpu_memory_gib=round(properties.total_memory / 2**30, 1),
             gpu_count=torch.cuda.device_count(),
-            precision="bf16" if bf16 else "fp16",
-            precision_reason="CUDA bf16 supported" if bf16 else "CUDA without bf16: fp16",
+            precision=precision,
+            precision_reason="CUDA bf16 supported" if precision == "bf16" else "CUDA without bf16: fp32",
             trunk="eager",
             trunk_reason="trunk: auto runs eagerly on CUDA",
         )
         return info
-    native = sorted(CPU_BF16_FLAGS & set(cpu.get("flags", "").split()))
     info["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
-    if native and torch.backends.mkldnn.is_available():
-        info.update(precision="bf16", precision_reason=f"CPU with {', '.join(native)} (oneDNN)")
-    else:
-        info.update(precision="fp32", precision_reason="no native bf16 on this CPU (amx_bf16/avx512_bf16)")
+    units = cpu_bf16_units()
+    reason = f"CPU with {', '.join(units)} (oneDNN)" if units else "no native bf16 on this CPU (amx_bf16/avx512_bf16)"
+    info.update(precision=precision, precision_reason=reason)
     trunk = resolve_trunk_mode("auto", device)
     reason = f"torch.compile with {cxx_compiler()}" if trunk == "compiled" else "no C++ compiler for torch.compile"
     info.update(trunk=trunk, trunk_reason=reason)

@@ -42,6 +42,10 @@ class DataError(ClueAIError):
         self.problems = [problems] if isinstance(problems, Problem) else list(problems)
         super().__init__("\n".join(str(p) for p in self.problems))
 
+    def __reduce__(self) -> tuple:
+        """Pickled by its problems: one raised in a simulation worker reaches the parent as it was raised."""
+        return type(self), (self.problems,)
+
 
 class NotFittedError(ClueAIError):
     """A method was asked to predict, explain or save before it was fitted (or loaded)."""

@@ -15,7 +15,7 @@ import torch
 from click.testing import CliRunner
 
 from clue_ai.cli import main
-from clue_ai.doctor import CPU_BF16_FLAGS, cpu_info
+from clue_ai.doctor import cpu_info, device_info
 from clue_ai.errors import ConfigError
 from clue_ai.features import backbones
 from tests.conftest import make_episode, write_dataset
@@ -46,6 +46,17 @@ def doctor(*args: str) -> tuple[int, dict]:
     return result.exit_code, json.loads(result.stdout)
 
 
+@pytest.mark.parametrize(("units", "expected"), [((), "fp32"), (("amx_bf16",), "bf16")])
+def test_precision_is_what_auto_resolves_to(monkeypatch, units, expected):
+    """Either machine kind, whichever runs the test: the AVX2 kind (no bf16 units) extracts in fp32."""
+    monkeypatch.setattr(backbones, "cpu_bf16_units", lambda: units)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    device = device_info()
+    assert device["precision"] == expected == backbones.resolve_precision("auto", "cpu")
+    reason = "CPU with amx_bf16 (oneDNN)" if units else "no native bf16 on this CPU (amx_bf16/avx512_bf16)"
+    assert device["precision_reason"] == reason
+
+
 def test_reports_this_machine(here):
     write_dataset(here / "data" / "tiny", [make_episode("ep0", "SAFE", n_frames=2)])
     code, report = doctor()
@@ -58,7 +69,7 @@ def test_reports_this_machine(here):
 
     device = report["device"]
     if not torch.cuda.is_available():  # this project's machine: a CPU, bf16 exactly when it has native bf16
-        native = CPU_BF16_FLAGS & set(cpu_info().get("flags", "").split())
+        native = set(backbones.CPU_BF16_FLAGS) & set(cpu_info().get("flags", "").split())
         assert device["device"] == "cpu" and device["precision"] == ("bf16" if native else "fp32")
         assert device["trunk"] == "eager"  # the tests' CXX names no compiler (conftest): trunk auto runs eagerly
 

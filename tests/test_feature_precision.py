@@ -137,10 +137,13 @@ def test_trunk_mode_resolution(monkeypatch):
 
 def test_the_compiled_trunk_keys_its_own_entries_and_does_not_depend_on_the_batch(tmp_path, compiled_trunks):
     """Compiled features sit beside eager ones (folded batch norms change ResNet features slightly), are
-    the same whatever batch a frame is extracted in, and stay within bf16's error of the eager ones."""
+    the same whatever batch a frame is extracted in, and stay within bf16's error of the eager ones. In the
+    precision ``auto`` runs on this CPU: bf16 where it has bf16 units, fp32 on the AVX2 kind, which emulates
+    bf16 (the test took 63 s there in bf16) and never compiles a bf16 trunk."""
     episodes = [make_episode(f"e{i}", seed=i, n_frames=4) for i in range(3)]
     pre = PreprocessConfig(sample_hz=1.0, max_frames=4)
-    compiled = BackboneSpec(name="resnet18", pretrained="random", precision="bf16", trunk="auto")
+    native = resolve_precision("auto", "cpu")
+    compiled = BackboneSpec(name="resnet18", pretrained="random", precision=native, trunk="auto")
     eager = compiled.model_copy(update={"trunk": "eager"})
     store = FeatureStore(tmp_path / "fs", device="cpu", batch_size=5)
     assert store.trunk_mode(compiled) == "compiled" and store.resolve(compiled).provenance["trunk"] == "compiled"

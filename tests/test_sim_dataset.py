@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+import clue_ai.sim.generate as generation
 from clue_ai.cli import main
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError, SimulationError
@@ -215,7 +216,9 @@ def test_episode_seed_depends_only_on_dataset_seed_and_index() -> None:
     assert np.array_equal(a.proprio, b.proprio)
 
 
-def test_interrupted_generation_resumes_to_the_same_dataset(tmp_path: Path) -> None:
+def test_interrupted_generation_resumes_to_the_same_dataset(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """In one process (as one started with the kernel cap simulates), interrupted after its first episode."""
+    monkeypatch.setattr(generation, "started_with", lambda env: True)
     counts = {"OTA": 2, "SAFE": 1}
     reference = generate_dataset(tmp_path / "ref", counts=counts, seed=5, **SMALL)
     out = tmp_path / "ds"
@@ -287,6 +290,8 @@ def test_an_episode_the_physics_cannot_produce_is_a_clear_error_and_the_others_a
 ) -> None:
     import clue_ai.sim.simulate_one as episode_module
 
+    monkeypatch.setattr(generation, "started_with", lambda env: True)  # in this process, where the patches apply
+
     def never(*_args, **_kwargs):
         raise Rejected("the physics never obliges in this test")
 
@@ -317,3 +322,14 @@ def test_min_jerk_progress_stays_within_the_unit_interval() -> None:
     progress = np.array([min_jerk(float(x)) for x in s])
     assert progress.max() == 1.0 and progress.min() > 0.99
     assert np.all(np.diff(progress) > -1e-12)  # non-decreasing up to rounding
+
+
+def test_a_data_error_raised_in_a_worker_reaches_the_parent_as_it_was_raised() -> None:
+    """Episodes are written in worker processes, whose errors come back pickled."""
+    import pickle
+
+    from clue_ai.errors import DataError, Problem
+
+    error = DataError([Problem("episode already exists in the dataset", episode="ep0001"), Problem("bad", file="x")])
+    again = pickle.loads(pickle.dumps(error))
+    assert type(again) is DataError and again.problems == error.problems and str(again) == str(error)

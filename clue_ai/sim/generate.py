@@ -1,7 +1,9 @@
 """Generating a whole simulated dataset: episode plan, per-episode seeds, parallel workers, resume.
 
 Each episode's seed is derived from (dataset seed, episode index) alone, so the data do not depend on
-the number of workers or the order in which episodes finish. Episode ids are a seeded shuffle of the
+the number of workers or the order in which episodes finish; episodes are simulated with the numerical
+libraries' kernels capped at x86-64-v3 (:mod:`clue_ai.sim.cpu_dispatch`), so they do not depend on the CPU
+kind either. Episode ids are a seeded shuffle of the
 indices, so an id says nothing about the class.
 """
 
@@ -21,7 +23,9 @@ import yaml
 from clue_ai import __version__
 from clue_ai.data import DatasetWriter
 from clue_ai.data.native import DATASET_FILE
+from clue_ai.environment import for_new_processes, started_with
 from clue_ai.errors import ConfigError, SimulationError
+from clue_ai.sim.cpu_dispatch import capped_dispatch_env
 from clue_ai.sim.scenarios import CLASSES, TASKS
 from clue_ai.sim.simulate_one import SimConfig, simulate_episode
 
@@ -207,11 +211,13 @@ def generate_dataset(
     if on_start:
         on_start(len(jobs) - len(todo), len(jobs))
     failures: list[str] = []
-    if workers == 1 or len(todo) <= 1:
+    capped = capped_dispatch_env()  # the same bytes on every CPU kind (clue_ai.sim.cpu_dispatch)
+    if (workers == 1 or len(todo) <= 1) and started_with(capped):
         for job in todo:
             _collect_one(lambda job=job: _simulate_and_write(job, config, writer), failures, progress)
-    else:
-        _run_pool(todo, config, writer, workers, progress, failures)
+    elif todo:
+        with for_new_processes(capped):  # a spawn-context pool starts its workers within submit
+            _run_pool(todo, config, writer, min(workers, len(todo)), progress, failures)
     if failures:
         raise SimulationError(
             f"{len(failures)} of {len(todo)} episodes could not be simulated; the {len(todo) - len(failures)} "
