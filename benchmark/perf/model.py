@@ -100,6 +100,12 @@ TARGETS = {
 }
 """Issue 16's targets (the extraction ones read on the row ``precision: auto`` runs: bf16 with bf16 units) and
 issue 23's for seeds trained together."""
+QUIET_LIMITS = {
+    "bf16": "260–324 GFLOP/s fp32 and ~21–29 GB/s on the AMX Xeon",
+    "fp32": "171–180 GFLOP/s fp32 and 45–47 GB/s on the AVX2 EPYC",
+}
+"""The limits measured on a quiet machine of each kind the project runs on, by the precision ``auto`` resolves to
+there (bf16 units or not)."""
 
 
 EXTRACTION_MODES = {
@@ -525,7 +531,10 @@ def target_lines(results: dict[str, Any]) -> list[str]:
         precision, trunk = EXTRACTION_MODES[vgg["default"]]
         name = f"VGG16 {precision} extraction ({trunk})"
         rows.append((f"{name} ≥ 80 % of the {precision} GEMM rate", f"{default['fraction_of_gemm']:.0%}"))
-        rows.append((f"{name} ≥ 25 frames/s", f"{default['frames_per_s']:.1f} frames/s"))
+        ceiling = default["gemm_gflop_per_s"] / GFLOP_PER_FRAME["vgg16"]  # every FLOP at the GEMM rate
+        reach = "" if ceiling >= TARGETS["vgg16_extraction_frames_per_s"] else f": out of reach in {precision}"
+        value = f"{default['frames_per_s']:.1f} frames/s (the {precision} GEMM rate allows {ceiling:.1f}{reach})"
+        rows.append((f"{name} ≥ 25 frames/s", value))
     for row in results.get("together", []):
         name = f"{row['models']} seeds together ≥ 5× the fits per minute ({row['profile']}, {row['streams']})"
         rows.append((name, f"{row['speedup']:.2f}×"))
@@ -541,8 +550,8 @@ def target_lines(results: dict[str, Any]) -> list[str]:
     measured = (
         f"Measured at a load average of {results['load_start']} (start) / {results['load_end']} (end) on {cores} "
         f"cores: the fp32 GEMM rate was {results['limits']['gemm_fp32_gflop_per_s']:.0f} GFLOP/s and the bandwidth "
-        f"{results['limits']['stream_gb_per_s']:.1f} GB/s (quiet-machine figures: 260–324 GFLOP/s, ~21–29 GB/s, "
-        "/work/shared/MEASUREMENTS.md)."
+        f"{results['limits']['stream_gb_per_s']:.1f} GB/s (quiet figures of this kind: "
+        f"{QUIET_LIMITS[results['auto_precision']]}, docs/model.md)."
     )
     if max(one_minute) > cores + 0.5:  # this process keeps the cores busy itself: more than that is other work
         measured += (
