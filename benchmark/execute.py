@@ -40,6 +40,7 @@ from benchmark.threads import apply_threads
 from benchmark.tracking import RunStore, flatten
 from clue_ai.features import open_store
 from clue_ai.features.backbones import count_as_warned
+from clue_ai.machine import cpu_description
 from clue_ai.methods import Method, make_method, method_errors
 from clue_ai.pipeline import ClassMap, Evaluation, Pipeline, RunResult
 from clue_ai.preprocess import PreprocessConfig
@@ -117,6 +118,7 @@ def _child_run(run_store: RunStore, run: RunConfig, env: RunEnv, fitted_together
         "test_noise": json.dumps(run.test_noise),
         "profile": run.profile,
         "device": env.device,
+        "cpu": cpu_description(),  # where it ran: the two machine kinds' numerics differ (docs/benchmark.md)
         "threads": str(env.threads),
         "fitted_together": str(fitted_together),  # its timings are the batch's share (clue_ai.pipeline)
     }

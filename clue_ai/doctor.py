@@ -22,6 +22,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from clue_ai.errors import ConfigError
+from clue_ai.machine import cpu_info
 
 PACKAGES = ("torch", "torchvision", "mlflow", "optuna", "pybullet", "librosa", "numpy", "scikit-learn", "clue-ai")
 
@@ -35,20 +36,6 @@ def versions() -> dict[str, str | None]:
         except metadata.PackageNotFoundError:
             found[name] = None
     return found
-
-
-def cpu_info(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict[str, str]:
-    """The first processor's fields of /proc/cpuinfo (``model name``, ``flags``...); empty where there is none."""
-    try:
-        text = cpuinfo.read_text()
-    except OSError:
-        return {}
-    fields: dict[str, str] = {}
-    for line in text.split("\n\n", 1)[0].splitlines():
-        key, sep, value = line.partition(":")
-        if sep:
-            fields[key.strip()] = value.strip()
-    return fields
 
 
 def device_info() -> dict[str, Any]:

@@ -18,6 +18,7 @@ from clue_ai.cli import main
 from clue_ai.doctor import cpu_info, device_info
 from clue_ai.errors import ConfigError
 from clue_ai.features import backbones
+from clue_ai.machine import cpu_description
 from tests.conftest import make_episode, write_dataset
 
 BUILT_IN = {
@@ -44,6 +45,20 @@ def doctor(*args: str) -> tuple[int, dict]:
     result = CliRunner().invoke(main, ["doctor", "--json", *args])
     assert result.exception is None or isinstance(result.exception, SystemExit), result.output
     return result.exit_code, json.loads(result.stdout)
+
+
+def test_each_machine_kind_is_described_by_its_model_and_bf16_units(tmp_path):
+    kinds = {
+        "AMD EPYC": ("fpu avx avx2 fma", "AMD EPYC; no bf16 units"),
+        "Intel(R) Xeon(R) Platinum": (
+            "avx512f amx_bf16 avx512_bf16",
+            "Intel(R) Xeon(R) Platinum; bf16 units amx_bf16, avx512_bf16",
+        ),
+    }
+    for model, (flags, described) in kinds.items():
+        cpuinfo = tmp_path / model
+        cpuinfo.write_text(f"processor\t: 0\nmodel name\t: {model}\nflags\t\t: {flags}\n\nprocessor\t: 1\n")
+        assert cpu_description(cpuinfo) == described
 
 
 @pytest.mark.parametrize(("units", "expected"), [((), "fp32"), (("amx_bf16",), "bf16")])

@@ -21,6 +21,7 @@ from benchmark.settings import BenchOptions
 from benchmark.spec import load_spec, suite_specs
 from benchmark.threads import default_threads
 from clue_ai.cli import main
+from clue_ai.machine import cpu_description
 from tests.conftest import make_episode, write_dataset
 
 CLASSES = ["SAFE", "LOC", "OTA"]
@@ -367,7 +368,9 @@ def test_reproduce_runs_suite_specs_and_writes_the_report(tiny_setup, mlflow_ser
     for label in ("HMM", "Violet-LSTM", "CLUE-AI w/ RNN", "CLUE-AI w/ LSTM"):
         assert label in table
     assert "94.34 ± 2.26" in table  # the paper's value printed beside ours
-    assert "Comparative performance analysis" in (out / "README.md").read_text()
+    index = (out / "README.md").read_text()
+    assert "Comparative performance analysis" in index
+    assert f"device cpu ({cpu_description()})." in index  # which machine kind: its numerics shape the tables
     unknown = CliRunner().invoke(main, ["reproduce", "--only", "nope"])
     assert unknown.exit_code == 1 and "unknown spec(s) ['nope']" in unknown.output
 

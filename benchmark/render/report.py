@@ -415,7 +415,8 @@ def render_spec(
         for run in runs:
             report.fingerprints.add(run.data.tags.get("dataset_fingerprint", "?"))
             report.provenance.add(run.data.tags.get("weights_provenance", "none"))
-            report.devices.add(run.data.tags.get("device", "?"))
+            device, cpu = run.data.tags.get("device", "?"), run.data.tags.get("cpu")
+            report.devices.add(f"{device} ({cpu})" if cpu else device)
     for output in spec.outputs:
         labels = output.variants or [v.label for v in spec.variants]
         block = RENDERERS[output.kind](rec, output, labels)

@@ -63,6 +63,8 @@ from torch import nn
 
 from clue_ai.errors import ConfigError
 from clue_ai.features import efficientnet_lite
+from clue_ai.machine import BF16_FLAGS as CPU_BF16_FLAGS
+from clue_ai.machine import cpu_flags
 from clue_ai.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize_images
 
 log = logging.getLogger(__name__)
@@ -72,8 +74,6 @@ Precision = Literal["auto", "fp32", "bf16"]
 ResolvedPrecision = Literal["fp32", "bf16"]
 TrunkMode = Literal["auto", "compiled", "eager"]
 ResolvedTrunkMode = Literal["compiled", "eager"]
-CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
-"""/proc/cpuinfo flags of the units that run bf16 faster than fp32 (AMX tiles, AVX512-BF16 dot products)."""
 TORCHVISION_BACKBONES: tuple[str, ...] = ("vgg16", "alexnet", "resnet18", "resnet101")
 """The paper's four networks, built by torchvision."""
 BACKBONES: tuple[str, ...] = (*TORCHVISION_BACKBONES, "efficientnet_lite0")
@@ -168,11 +168,8 @@ def cpu_bf16_units() -> tuple[str, ...]:
     """The bf16 units of this CPU (from /proc/cpuinfo) that oneDNN can use; empty without oneDNN or off Linux."""
     if not torch.backends.mkldnn.is_available():
         return ()
-    try:
-        words = set(Path("/proc/cpuinfo").read_text().split())
-    except OSError:
-        return ()
-    return tuple(flag for flag in CPU_BF16_FLAGS if flag in words)
+    flags = cpu_flags()
+    return tuple(flag for flag in CPU_BF16_FLAGS if flag in flags)
 
 
 def resolve_precision(precision: Precision, device: str) -> ResolvedPrecision:

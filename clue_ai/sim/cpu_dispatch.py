@@ -17,7 +17,7 @@ On the AVX2 kind the cap is what the libraries choose anyway, so its data are un
 
 from __future__ import annotations
 
-from pathlib import Path
+from clue_ai.machine import cpu_flags
 
 NUMPY_ABOVE_V3 = ("X86_V4", "AVX512_ICL", "AVX512_SPR")
 """numpy's dispatch targets beyond x86-64-v3 (``numpy._core._multiarray_umath.__cpu_dispatch__``)."""
@@ -30,15 +30,6 @@ OPENCV_ABOVE_V3 = {
 lacks makes OpenCV print a warning, so only those it has are turned off."""
 
 
-def cpu_flags() -> set[str]:
-    """This CPU's /proc/cpuinfo flags (empty where there is none)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return set()
-    return {flag for line in text.splitlines() if line.startswith("flags") for flag in line.split(":", 1)[1].split()}
-
-
 def capped_dispatch_env(flags: set[str] | None = None) -> dict[str, str]:
     """The environment that holds numpy, OpenBLAS and OpenCV at x86-64-v3 on a CPU with ``flags``."""
     flags = cpu_flags() if flags is None else flags
@@ -49,4 +40,4 @@ def capped_dispatch_env(flags: set[str] | None = None) -> dict[str, str]:
     return env
 
 
-__all__ = ["capped_dispatch_env", "cpu_flags"]
+__all__ = ["capped_dispatch_env"]
