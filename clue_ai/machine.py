@@ -34,8 +34,10 @@ def cpu_flags(cpuinfo: Path = CPUINFO) -> set[str]:
 def cpu_description(cpuinfo: Path = CPUINFO) -> str:
     """One line saying which kind of machine this is: the CPU's model and its bf16 units, e.g. ``AMD EPYC; no bf16
     units`` (a run records it: the two kinds' numerics differ)."""
-    units = [flag for flag in BF16_FLAGS if flag in cpu_flags(cpuinfo)]
-    model = cpu_info(cpuinfo).get("model name") or platform.processor() or platform.machine()
+    info = cpu_info(cpuinfo)  # read once: every run records it
+    flags = info.get("flags", "").split()
+    units = [flag for flag in BF16_FLAGS if flag in flags]
+    model = info.get("model name") or platform.processor() or platform.machine()
     return f"{model}; " + (f"bf16 units {', '.join(units)}" if units else "no bf16 units")
 
 

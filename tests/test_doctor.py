@@ -15,10 +15,10 @@ import torch
 from click.testing import CliRunner
 
 from clue_ai.cli import main
-from clue_ai.doctor import cpu_info, device_info
+from clue_ai.doctor import device_info
 from clue_ai.errors import ConfigError
 from clue_ai.features import backbones
-from clue_ai.machine import cpu_description
+from clue_ai.machine import cpu_description, cpu_flags
 from tests.conftest import make_episode, write_dataset
 
 BUILT_IN = {
@@ -84,7 +84,7 @@ def test_reports_this_machine(here):
 
     device = report["device"]
     if not torch.cuda.is_available():  # this project's machine: a CPU, bf16 exactly when it has native bf16
-        native = set(backbones.CPU_BF16_FLAGS) & set(cpu_info().get("flags", "").split())
+        native = set(backbones.CPU_BF16_FLAGS) & cpu_flags()
         assert device["device"] == "cpu" and device["precision"] == ("bf16" if native else "fp32")
         assert device["trunk"] == "eager"  # the tests' CXX names no compiler (conftest): trunk auto runs eagerly
 

@@ -8,7 +8,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 from clue_ai.environment import for_new_processes, started_with
 from clue_ai.sim import generate
-from clue_ai.sim.cpu_dispatch import capped_dispatch_env
+from clue_ai.sim.cpu_dispatch import NUMPY_ABOVE_V3, capped_dispatch_env
 
 AVX2_EPYC = {"avx", "avx2", "fma", "f16c", "bmi2", "vaes"}
 AMX_XEON = AVX2_EPYC | {
@@ -42,7 +42,7 @@ def kernels_in_use() -> dict[str, object]:
 
     return {
         "openblas": [i["architecture"] for i in threadpoolctl.threadpool_info() if i["internal_api"] == "openblas"],
-        "numpy_above_v3": [name for name in ("X86_V4", "AVX512_ICL", "AVX512_SPR") if __cpu_features__.get(name)],
+        "numpy_above_v3": [name for name in NUMPY_ABOVE_V3 if __cpu_features__.get(name)],
         "opencv_avx512": cv2.checkHardwareSupport(CV_CPU_AVX512_SKX),
         "started_capped": started_with(capped_dispatch_env()),
     }
