@@ -125,6 +125,26 @@ def render(specs, out, **run_settings) -> None:
     state().out.print(str(index), markup=False)
 
 
+@bench_group.command("compare")
+@click.argument("report_a", type=click.Path(path_type=Path))
+@click.argument("report_b", type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Markdown file to write (and a CSV beside it with the same name); default: print the Markdown.",
+)
+def compare(report_a: Path, report_b: Path, out: Path | None) -> None:
+    """Set two rendered reports' paired verdicts side by side: which replicate, which one report alone resolves.
+
+    Reads the report folders only (their tables/*.csv), so they may come from different machines or dataset draws.
+    """
+    from benchmark.render.agreement import write_comparison
+
+    text = write_comparison(report_a, report_b, out)
+    state().out.print(f"comparison: {out}" if out is not None else text, markup=False)
+
+
 def _render(specs, options, out: Path) -> Path:
     from benchmark.datasets import unconfigured
     from benchmark.render.report import render_reproduction

@@ -1,0 +1,97 @@
+"""``clue-ai bench compare``: two rendered reports' paired verdicts side by side, read from the CSVs render writes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from benchmark.render.agreement import agreement, compare_reports, report_identity
+from benchmark.render.stats import RowStats
+from benchmark.render.tables import Table, TableRow, to_csv
+from clue_ai.cli import main
+from clue_ai.errors import ConfigError
+from clue_ai.metrics import MeanStd
+
+
+def _stats(delta: float | None, p_holm: float = 0.5, mde: float = 0.05) -> RowStats:
+    if delta is None:
+        return RowStats(n=100, value=0.7, ci_low=0.6, ci_high=0.8, is_reference=True)
+    return RowStats(n=100, value=0.7 + delta, ci_low=0.6, ci_high=0.8, delta=delta, p=p_holm, p_holm=p_holm, mde=mde)
+
+
+def _report(folder: Path, rows: dict[str, RowStats], device: str) -> Path:
+    """A report folder as ``bench render`` writes it: the index's header and one identification table's CSV."""
+    table_rows = [TableRow(label, {"f1": MeanStd(st.value, 0.05, 3)}, {}, 3, 3, st) for label, st in rows.items()]
+    (folder / "tables").mkdir(parents=True)
+    table = Table("modality_attention", "M", ["f1"], table_rows)
+    (folder / "tables" / "modality_attention.csv").write_text(to_csv(table))
+    (folder / "README.md").write_text(
+        "# CLUE-AI reproduction report\n\nGenerated 2026-12-23 from runs recorded in MLflow, profile `standard`, "
+        f"commit `abc123`, device {device}.\n\n- dataset fingerprint(s): `sha256:feed`\n"
+    )
+    return folder
+
+
+@pytest.mark.parametrize(
+    ("a", "delta_a", "b", "delta_b", "expected"),
+    [
+        ("worse", -0.1, "worse", -0.08, "replicated"),
+        ("better", 0.1, "worse", -0.1, "contradicted"),
+        ("worse", -0.1, "not resolved", -0.02, "A only"),
+        ("not resolved", -0.02, "better", 0.09, "B only, opposite sign"),
+        ("not resolved", 0.01, "not resolved", -0.01, "neither"),
+        ("worse", -0.1, "absent", float("nan"), "not comparable"),
+    ],
+)
+def test_agreement_of_two_verdicts(a, delta_a, b, delta_b, expected):
+    assert agreement(a, delta_a, b, delta_b) == expected
+
+
+def test_compare_reads_what_render_writes_skips_the_reference_and_repeats(tmp_path):
+    a = _report(
+        tmp_path / "amx",
+        {"full": _stats(None), "p": _stats(-0.12, 0.002), "a": _stats(-0.01), "v": _stats(-0.2, 0.001)},
+        "cpu (Intel Xeon; bf16 units)",
+    )
+    b = _report(
+        tmp_path / "avx2",
+        {"full": _stats(None), "p": _stats(-0.03), "a": _stats(0.02), "att": _stats(0.01)},
+        "cpu (AMD EPYC; no bf16 units)",
+    )
+    for report in (a, b):  # a table re-tabulating another's runs (time_elapsed) repeats its comparisons
+        tables = report / "tables"
+        (tables / "time_elapsed.csv").write_bytes((tables / "modality_attention.csv").read_bytes())
+    comparison = compare_reports(a, b)
+    assert set(comparison.table) == {"modality_attention"}
+    by_row = dict(zip(comparison.variant, comparison.agreement, strict=True))
+    assert by_row == {"p": "A only", "a": "neither", "v": "not comparable", "att": "not comparable"}
+    p = comparison[comparison.variant == "p"].iloc[0]
+    assert p.delta_a == pytest.approx(-12.0) and p.delta_b == pytest.approx(-3.0) and p.mde_b == pytest.approx(5.0)
+    assert report_identity(b).device == "cpu (AMD EPYC; no bf16 units)"
+    assert report_identity(b).fingerprints == "`sha256:feed`"
+
+
+def test_cli_writes_markdown_and_csv_and_names_a_folder_that_is_not_a_report(tmp_path):
+    a = _report(tmp_path / "a", {"full": _stats(None), "p": _stats(-0.12, 0.002)}, "cpu")
+    b = _report(tmp_path / "b", {"full": _stats(None), "p": _stats(-0.1, 0.01)}, "cpu")
+    out = tmp_path / "agreement.md"
+    result = CliRunner().invoke(main, ["bench", "compare", str(a), str(b), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    text = out.read_text()
+    assert "| modality_attention | p | f1 | -12.0 | worse | -10.0 | worse | replicated |" in text
+    assert "Counts: replicated 1, contradicted 0" in text
+    assert pd.read_csv(out.with_suffix(".csv")).agreement.tolist() == ["replicated"]
+    missing = CliRunner().invoke(main, ["bench", "compare", str(a), str(tmp_path / "nowhere")])
+    assert missing.exit_code == 1
+    assert "nowhere: not a report folder" in missing.output and "Traceback" not in missing.output
+
+
+def test_a_csv_that_is_not_a_bench_table_is_named(tmp_path):
+    a = _report(tmp_path / "a", {"full": _stats(None), "p": _stats(-0.12, 0.002)}, "cpu")
+    b = _report(tmp_path / "b", {"full": _stats(None), "p": _stats(-0.1, 0.01)}, "cpu")
+    (b / "tables" / "modality_attention.csv").write_text("label,score\nx,1\n")
+    with pytest.raises(ConfigError, match=r"b/tables/modality_attention.csv: no 'variant'"):
+        compare_reports(a, b)
