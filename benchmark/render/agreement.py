@@ -24,6 +24,8 @@ import pandas as pd
 from clue_ai.errors import ConfigError
 
 RESOLVED = {"better", "worse"}
+TESTED = RESOLVED | {"not resolved"}  # RowStats.verdict's values for a row compared with its reference
+_COLUMNS = ["variant", "metric", "delta", "mde", "verdict"]  # one table's comparisons, as verdicts() returns them
 AGREEMENTS = ("replicated", "contradicted", "A only", "B only", "neither", "not comparable")
 _SAME_COMPARISON = ["variant", "metric", "delta_a", "verdict_a", "delta_b", "verdict_b"]
 _DELTA = re.compile(r"^delta_(?P<metric>.+)_vs_reference$")
@@ -87,7 +89,7 @@ def verdicts(path: Path) -> pd.DataFrame:
                     "verdict": str(row[verdict]) or "not tested",
                 }
             )
-    return pd.DataFrame(rows, columns=["variant", "metric", "delta", "mde", "verdict"])
+    return pd.DataFrame(rows, columns=_COLUMNS)
 
 
 def _number(cell: object, path: Path, metric: str) -> float:
@@ -104,8 +106,7 @@ def agreement(verdict_a: str, delta_a: float, verdict_b: str, delta_b: float) ->
     a, b = verdict_a in RESOLVED, verdict_b in RESOLVED
     if a and b:
         return "replicated" if verdict_a == verdict_b else "contradicted"
-    tested = {"better", "worse", "not resolved"}
-    if verdict_a not in tested or verdict_b not in tested:
+    if verdict_a not in TESTED or verdict_b not in TESTED:
         return "not comparable"
     if not (a or b):
         return "neither"
@@ -121,14 +122,12 @@ def compare_reports(a: Path, b: Path) -> pd.DataFrame:
     ``time_elapsed`` re-tabulates ``feature_extraction``'s) is kept once, under the first table by name.
     """
     tables_a, tables_b = _tables(a), _tables(b)
+    absent = pd.DataFrame(columns=_COLUMNS)  # a table only the other report holds
     frames = []
     for name in sorted(set(tables_a) | set(tables_b)):
-        left = verdicts(tables_a[name]) if name in tables_a else None
-        right = verdicts(tables_b[name]) if name in tables_b else None
-        empty = pd.DataFrame(columns=["variant", "metric", "delta", "mde", "verdict"])
         merged = pd.merge(
-            left if left is not None else empty,
-            right if right is not None else empty,
+            verdicts(tables_a[name]) if name in tables_a else absent,
+            verdicts(tables_b[name]) if name in tables_b else absent,
             on=["variant", "metric"],
             how="outer",
             suffixes=("_a", "_b"),
