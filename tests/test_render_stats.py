@@ -17,6 +17,7 @@ from benchmark.render.stats import (
     minimum_detectable_effect,
     paired_test,
     parse_predictions,
+    standard_error_of,
     table_stats,
 )
 
@@ -68,6 +69,8 @@ def test_the_mde_shrinks_as_one_over_root_n():
     assert 0.02 < one < 0.3 and four / one == pytest.approx(0.5, rel=0.1)
     assert minimum_detectable_effect(0.01) == pytest.approx((1.959964 + 0.841621) * 0.01)
     assert np.isnan(minimum_detectable_effect(0.0))  # identical predictions: no variance to size it from
+    assert standard_error_of(minimum_detectable_effect(0.013, 0.01), 0.01) == pytest.approx(0.013)  # read back
+    assert np.isnan(standard_error_of(float("nan")))
 
 
 def test_a_difference_beyond_the_mde_is_resolved_and_each_row_is_sized_at_holms_strictest_level():

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
+from scipy.stats import norm
 
 from benchmark.render.agreement import agreement, compare_reports, report_identity
 from benchmark.render.stats import RowStats
@@ -22,7 +24,7 @@ def _stats(delta: float | None, p_holm: float = 0.5, mde: float = 0.05) -> RowSt
     return RowStats(n=100, value=0.7 + delta, ci_low=0.6, ci_high=0.8, delta=delta, p=p_holm, p_holm=p_holm, mde=mde)
 
 
-def _report(folder: Path, rows: dict[str, RowStats], device: str) -> Path:
+def _report(folder: Path, rows: dict[str, RowStats], device: str, fingerprint: str = "feed") -> Path:
     """A report folder as ``bench render`` writes it: the index's header and one identification table's CSV."""
     table_rows = [TableRow(label, {"f1": MeanStd(st.value, 0.05, 3)}, {}, 3, 3, st) for label, st in rows.items()]
     (folder / "tables").mkdir(parents=True)
@@ -30,7 +32,7 @@ def _report(folder: Path, rows: dict[str, RowStats], device: str) -> Path:
     (folder / "tables" / "modality_attention.csv").write_text(to_csv(table))
     (folder / "README.md").write_text(
         "# CLUE-AI reproduction report\n\nGenerated 2026-12-23 from runs recorded in MLflow, profile `standard`, "
-        f"commit `abc123`, device {device}.\n\n- dataset fingerprint(s): `sha256:feed`\n"
+        f"commit `abc123`, device {device}.\n\n- dataset fingerprint(s): `sha256:{fingerprint}`\n"
     )
     return folder
 
@@ -95,3 +97,35 @@ def test_a_csv_that_is_not_a_bench_table_is_named(tmp_path):
     (b / "tables" / "modality_attention.csv").write_text("label,score\nx,1\n")
     with pytest.raises(ConfigError, match=r"b/tables/modality_attention.csv: no 'variant'"):
         compare_reports(a, b)
+
+
+def test_the_reports_difference_is_measured_in_their_own_standard_errors_and_pooled_for_independent_draws(tmp_path):
+    rows_a = {"full": _stats(None), "p": _stats(-0.12, 0.002, mde=0.05), "a": _stats(-0.01, 0.6, mde=0.08)}
+    rows_b = {"full": _stats(None), "p": _stats(-0.03, 0.3, mde=0.05), "a": _stats(-0.02, 0.5, mde=0.08)}
+    a = _report(tmp_path / "seed0", rows_a, "cpu", fingerprint="draw0")
+    b = _report(tmp_path / "seed1", rows_b, "cpu", fingerprint="draw1")
+    comparison = compare_reports(a, b, pool=True).set_index("variant")
+    z_sum = norm.ppf(1 - 0.05 / 2 / 2) + norm.ppf(0.8)  # each table sized its MDEs at Holm's first step of 2 tests
+    se_p, se_a = 5.0 / z_sum, 8.0 / z_sum
+    p = comparison.loc["p"]
+    assert p.se_a == pytest.approx(se_p) and p.z_between == pytest.approx(-9.0 / (np.sqrt(2) * se_p))
+    assert p.p_between_holm < 0.05  # Holm's second step for "a": its own p
+    assert comparison.loc["a"].p_between_holm == pytest.approx(2 * norm.sf(1.0 / (np.sqrt(2) * se_a)))
+    assert p.delta_pooled == pytest.approx(-7.5) and p.se_pooled == pytest.approx(se_p / np.sqrt(2))
+    assert p.mde_pooled == pytest.approx(5.0 / np.sqrt(2)) and p.verdict_pooled == "worse"
+    pooled_a = comparison.loc["a"]
+    assert pooled_a.delta_pooled == pytest.approx(-1.5) and pooled_a.verdict_pooled == "not resolved"
+    assert pooled_a.p_pooled_holm == pytest.approx(2 * norm.sf(1.5 / (se_a / np.sqrt(2))))
+    result = CliRunner().invoke(main, ["bench", "compare", str(a), str(b), "--pool"])
+    assert result.exit_code == 0, result.output
+    assert "| modality_attention | p | f1 | -12.0 | worse | -3.0 | not resolved (MDE 5.0) | A only | " in result.output
+    assert "-3.92 (beyond noise) | -7.5 | worse |" in result.output and "**1** beyond noise" in result.output
+    assert "| modality_attention | 6.5 | 6.5 | 4.6 |" in result.output  # the median MDEs: A, B, pooled
+
+
+def test_pooling_one_dataset_twice_is_refused(tmp_path):
+    a = _report(tmp_path / "a", {"full": _stats(None), "p": _stats(-0.12, 0.002)}, "cpu")
+    b = _report(tmp_path / "b", {"full": _stats(None), "p": _stats(-0.1, 0.01)}, "cpu")
+    assert "delta_pooled" not in compare_reports(a, b).columns  # without pooling, one dataset twice is fine
+    result = CliRunner().invoke(main, ["bench", "compare", str(a), str(b), "--pool"])
+    assert result.exit_code == 1 and "come from one dataset (`sha256:feed`)" in result.output

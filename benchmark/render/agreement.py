@@ -10,6 +10,18 @@ Each comparison (table, row, metric) gets one of :data:`AGREEMENTS`: ``replicate
 both), ``contradicted`` (resolved in opposite directions), ``A only`` / ``B only`` (resolved in one report, not in
 the other; the other's difference has the same sign unless it says ``opposite sign``), ``neither`` (resolved in
 neither) or ``not comparable`` (missing or untested in one of them).
+
+Verdicts alone overstate disagreement: two tests of one true difference near their MDE each resolve it about
+half the time. So each comparison also gets ``z_between``, the reports' difference in Δ in units of its
+standard error (each report's SE is read back from its MDE column: :func:`benchmark.render.stats.standard_error_of`
+at the level its table's Holm family sized it), with a two-sided p Holm-corrected over the page: a difference
+*beyond noise* is one the reports' own sampling error does not explain. Reports of one episode plan (the same
+dataset seed simulated on two machines) share their splits' episodes, which makes this check conservative.
+
+``pool=True`` combines the two reports' tests of each comparison as two independent measurements (fixed-effect,
+inverse-variance weights, normal approximation): pooled Δ, SE, p Holm-corrected within each table's metric as
+the reports' were, MDE and verdict. Only for *independent* draws (different dataset seeds); two runs of one
+seed on two machines are not, and one dataset twice is refused.
 """
 
 from __future__ import annotations
@@ -19,13 +31,16 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
+from scipy import stats
 
+from benchmark.render.stats import ALPHA, holm, minimum_detectable_effect, standard_error_of
 from clue_ai.errors import ConfigError
 
 RESOLVED = {"better", "worse"}
 TESTED = RESOLVED | {"not resolved"}  # RowStats.verdict's values for a row compared with its reference
-_COLUMNS = ["variant", "metric", "delta", "mde", "verdict"]  # one table's comparisons, as verdicts() returns them
+_COLUMNS = ["variant", "metric", "delta", "mde", "se", "verdict"]  # one table's comparisons, as verdicts() returns them
 AGREEMENTS = ("replicated", "contradicted", "A only", "B only", "neither", "not comparable")
 _SAME_COMPARISON = ["variant", "metric", "delta_a", "verdict_a", "delta_b", "verdict_b"]
 _DELTA = re.compile(r"^delta_(?P<metric>.+)_vs_reference$")
@@ -65,7 +80,7 @@ def _tables(folder: Path) -> dict[str, Path]:
 
 
 def verdicts(path: Path) -> pd.DataFrame:
-    """One table CSV's paired comparisons: variant, metric, delta, mde (points) and verdict, one row each."""
+    """One table CSV's paired comparisons: variant, metric, delta, mde, se (points) and verdict, one row each."""
     try:
         table = pd.read_csv(path, dtype={"variant": str}, keep_default_na=False)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
@@ -75,21 +90,29 @@ def verdicts(path: Path) -> pd.DataFrame:
         raise ConfigError(f"{path}: no 'variant' and 'delta_<metric>_vs_reference' columns; not a bench table")
     rows = []
     for metric in metrics:
-        verdict = f"verdict_{metric}" if f"verdict_{metric}" in table.columns else "verdict"
-        missing = [c for c in (verdict, f"mde_{metric}") if c not in table.columns]
+        verdict, p = (_column(table, name, metric) for name in ("verdict", "p_value"))
+        missing = [c for c in (verdict, p, f"mde_{metric}") if c not in table.columns]
         if missing:
             raise ConfigError(f"{path}: column(s) {missing} missing beside delta_{metric}_vs_reference")
+        family_alpha = ALPHA / max(1, int((table[p] != "").sum()))  # the level the table sized its MDEs at
         for _, row in table.iterrows():
+            mde = _number(row[f"mde_{metric}"], path, metric)
             rows.append(
                 {
                     "variant": row["variant"],
                     "metric": metric,
                     "delta": _number(row[f"delta_{metric}_vs_reference"], path, metric),
-                    "mde": _number(row[f"mde_{metric}"], path, metric),
+                    "mde": mde,
+                    "se": standard_error_of(mde, family_alpha),
                     "verdict": str(row[verdict]) or "not tested",
                 }
             )
     return pd.DataFrame(rows, columns=_COLUMNS)
+
+
+def _column(table: pd.DataFrame, name: str, metric: str) -> str:
+    """A per-metric column (``verdict_auroc``) where the table has several metrics, else the plain one."""
+    return f"{name}_{metric}" if f"{name}_{metric}" in table.columns else name
 
 
 def _number(cell: object, path: Path, metric: str) -> float:
@@ -115,13 +138,16 @@ def agreement(verdict_a: str, delta_a: float, verdict_b: str, delta_b: float) ->
     return side if math.copysign(1, resolved) == math.copysign(1, other) else f"{side}, opposite sign"
 
 
-def compare_reports(a: Path, b: Path) -> pd.DataFrame:
-    """Every comparison of the tables both reports hold (and, as not comparable, those only one holds).
+def compare_reports(a: Path, b: Path, pool: bool = False) -> pd.DataFrame:
+    """Every comparison of the tables both reports hold (and, as not comparable, those only one holds), with the
+    reports' difference in units of its standard error and, with ``pool``, the two tests combined (module docstring).
 
     A comparison another table already holds with the same numbers in both reports (the same runs, as
     ``time_elapsed`` re-tabulates ``feature_extraction``'s) is kept once, under the first table by name.
     """
     tables_a, tables_b = _tables(a), _tables(b)
+    if pool:
+        _refuse_one_dataset(report_identity(a), report_identity(b))
     absent = pd.DataFrame(columns=_COLUMNS)  # a table only the other report holds
     frames = []
     for name in sorted(set(tables_a) | set(tables_b)):
@@ -141,7 +167,38 @@ def compare_reports(a: Path, b: Path) -> pd.DataFrame:
     # a table built from another's runs (time_elapsed from feature_extraction's) repeats its comparisons: once each
     out = out.drop_duplicates(subset=_SAME_COMPARISON).reset_index(drop=True)
     out["agreement"] = [agreement(r.verdict_a, r.delta_a, r.verdict_b, r.delta_b) for r in out.itertuples(index=False)]
+    tested = out.verdict_a.isin(TESTED) & out.verdict_b.isin(TESTED)
+    se_a, se_b = out.se_a.astype(float), out.se_b.astype(float)
+    out["z_between"] = ((out.delta_a - out.delta_b) / np.hypot(se_a, se_b)).where(tested)
+    out["p_between_holm"] = holm(list(2 * stats.norm.sf(out.z_between.abs())))
+    if pool:
+        _pool(out, tested)
     return out
+
+
+def _refuse_one_dataset(a: ReportIdentity, b: ReportIdentity) -> None:
+    if a.fingerprints != "?" and a.fingerprints == b.fingerprints:
+        raise ConfigError(
+            f"{a.folder} and {b.folder} come from one dataset ({a.fingerprints}): pooling their tests would count "
+            "its episodes twice; pool reports of independent draws (different dataset seeds)"
+        )
+
+
+def _pool(out: pd.DataFrame, tested: pd.Series) -> None:
+    """Add the fixed-effect combination of each comparison both reports tested (in place)."""
+    weight_a, weight_b = 1 / out.se_a.astype(float) ** 2, 1 / out.se_b.astype(float) ** 2
+    out["delta_pooled"] = ((weight_a * out.delta_a + weight_b * out.delta_b) / (weight_a + weight_b)).where(tested)
+    out["se_pooled"] = (1 / np.sqrt(weight_a + weight_b)).where(tested)
+    p = pd.Series(2 * stats.norm.sf((out.delta_pooled / out.se_pooled).abs()), index=out.index)
+    out["p_pooled_holm"] = np.nan
+    out["mde_pooled"] = np.nan
+    for _, family in out[out.delta_pooled.notna()].groupby(["table", "metric"]):
+        out.loc[family.index, "p_pooled_holm"] = holm(list(p[family.index]))
+        level = ALPHA / len(family)  # Holm's first step, as a report's own MDE
+        out.loc[family.index, "mde_pooled"] = [minimum_detectable_effect(se, level) for se in family.se_pooled]
+    resolved = out.p_pooled_holm < ALPHA
+    direction = np.where(out.delta_pooled > 0, "better", "worse")
+    out["verdict_pooled"] = np.where(out.delta_pooled.isna(), "", np.where(resolved, direction, "not resolved"))
 
 
 def _points(value: float) -> str:
@@ -152,8 +209,40 @@ def _mde(value: float) -> str:
     return "" if math.isnan(value) else f" (MDE {value:.1f})"
 
 
+def _verdict(verdict: str, mde: float) -> str:
+    return f"{verdict}{_mde(mde)}" if verdict == "not resolved" else verdict
+
+
+def _between(comparison: pd.DataFrame) -> list[str]:
+    """The summary of the reports' differences against their own noise."""
+    z = comparison.z_between.dropna()
+    if z.empty:
+        return []
+    beyond = int((comparison.p_between_holm < ALPHA).sum())
+    q = float((z**2).sum())
+    return [
+        f"Between the reports: Σz² = {q:.1f} over {len(z)} comparisons (about {len(z)} when the reports differ by "
+        f"no more than their tests' own sampling error; χ² p = {stats.chi2.sf(q, len(z)):.2g}, rough: a table's "
+        f"comparisons share its reference row); **{beyond}** beyond noise (Holm over the page, α = {ALPHA}).",
+        "",
+    ]
+
+
+def _median_mdes(comparison: pd.DataFrame, pooled: bool) -> list[str]:
+    """Median MDE per table, for each report (and pooled): what each could resolve."""
+    columns = ["mde_a", "mde_b", *(["mde_pooled"] if pooled else [])]
+    medians = comparison[comparison.z_between.notna()].groupby("table")[columns].median()
+    header = ["table", "median MDE A", "median MDE B", *(["median MDE pooled"] if pooled else [])]
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for table, row in medians.iterrows():
+        lines.append(f"| {table} | " + " | ".join(f"{row[c]:.1f}" for c in columns) + " |")
+    return [*lines, ""]
+
+
 def to_markdown(comparison: pd.DataFrame, a: ReportIdentity, b: ReportIdentity) -> str:
-    """The comparison as a Markdown page: which runs, a count per agreement, then every comparison."""
+    """The comparison as a Markdown page: which runs, a count per agreement, the reports' differences against
+    their noise, median MDEs, then every comparison (with the pooled test when ``compare_reports`` pooled)."""
+    pooled = "verdict_pooled" in comparison.columns
     lines = ["# Do two reports agree?", ""]
     for key, ident in (("A", a), ("B", b)):
         lines.append(
@@ -166,26 +255,39 @@ def to_markdown(comparison: pd.DataFrame, a: ReportIdentity, b: ReportIdentity) 
         "Each row is one paired comparison against its table's reference row (Δ in points, the verdict with "
         "its MDE where not resolved). Replicated: resolved the same way in both; A only / B only: resolved in "
         "one report alone (a result of that draw or machine, not yet a finding); contradicted: resolved both "
-        "ways.",
+        "ways. z (A − B): the reports' difference in Δ over its standard error (from their MDEs); beyond noise "
+        "where their own sampling error does not explain it (Holm over the page).",
         "",
         "Counts: " + ", ".join(f"{name} {int(counts.get(name, 0))}" for name in AGREEMENTS) + ".",
         "",
-        "| table | row | metric | Δ A | A | Δ B | B | agreement |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        *_between(comparison),
     ]
+    if pooled:
+        resolved = comparison.verdict_pooled.isin(RESOLVED)
+        lines += [
+            "Pooled as two independent draws (fixed effect, inverse-variance weights; Holm within each table): "
+            f"**{int(resolved.sum())}** of {int((comparison.verdict_pooled != '').sum())} comparisons resolved.",
+            "",
+        ]
+    lines += _median_mdes(comparison, pooled)
+    header = ["table", "row", "metric", "Δ A", "A", "Δ B", "B", "agreement", "z (A − B)"]
+    header += ["Δ pooled", "pooled"] if pooled else []
+    lines += ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for r in comparison.itertuples(index=False):
-        mde_a = _mde(r.mde_a) if r.verdict_a == "not resolved" else ""
-        mde_b = _mde(r.mde_b) if r.verdict_b == "not resolved" else ""
-        lines.append(
-            f"| {r.table} | {r.variant} | {r.metric} | {_points(r.delta_a)} | {r.verdict_a}{mde_a} | "
-            f"{_points(r.delta_b)} | {r.verdict_b}{mde_b} | {r.agreement} |"
-        )
+        beyond = " (beyond noise)" if r.p_between_holm < ALPHA else ""
+        cells = [r.table, r.variant, r.metric, _points(r.delta_a), _verdict(r.verdict_a, r.mde_a)]
+        cells += [_points(r.delta_b), _verdict(r.verdict_b, r.mde_b), r.agreement]
+        cells.append("–" if math.isnan(r.z_between) else f"{r.z_between:+.2f}{beyond}")
+        if pooled:
+            cells += [_points(r.delta_pooled), _verdict(r.verdict_pooled, r.mde_pooled) or "–"]
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def write_comparison(a: Path, b: Path, out: Path | None) -> str:
-    """Compare reports ``a`` and ``b``; write ``out`` (Markdown) and its CSV twin when given; return the Markdown."""
-    comparison = compare_reports(a, b)
+def write_comparison(a: Path, b: Path, out: Path | None, pool: bool = False) -> str:
+    """Compare reports ``a`` and ``b`` (pooling their tests with ``pool``); write ``out`` (Markdown) and its CSV
+    twin when given; return the Markdown."""
+    comparison = compare_reports(a, b, pool)
     text = to_markdown(comparison, report_identity(a), report_identity(b))
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)

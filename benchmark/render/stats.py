@@ -255,12 +255,22 @@ def paired_test(row: Predictions, reference: Predictions, statistic: Statistic |
     return PairedTest(difference, float(result.pvalue), len(truth), float(np.std(result.null_distribution, ddof=1)))
 
 
+def _z_sum(alpha: float, power: float) -> float:
+    return float(stats.norm.ppf(1 - alpha / 2) + stats.norm.ppf(power))
+
+
 def minimum_detectable_effect(se: float, alpha: float = ALPHA, power: float = POWER) -> float:
     """The smallest true difference a two-sided test at ``alpha`` resolves with probability ``power`` when the
     difference's standard error is ``se``: ``(z(1 − alpha/2) + z(power)) · se``; NaN without variance."""
     if not se > 0:
         return float("nan")
-    return float((stats.norm.ppf(1 - alpha / 2) + stats.norm.ppf(power)) * se)
+    return _z_sum(alpha, power) * se
+
+
+def standard_error_of(mde: float, alpha: float = ALPHA, power: float = POWER) -> float:
+    """The standard error an MDE was sized from (the inverse of :func:`minimum_detectable_effect`), so that a
+    rendered table's MDE column gives back its tests' standard errors; NaN without one."""
+    return mde / _z_sum(alpha, power) if mde > 0 else float("nan")
 
 
 def holm(p_values: Sequence[float]) -> list[float]:

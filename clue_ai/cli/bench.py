@@ -134,14 +134,21 @@ def render(specs, out, **run_settings) -> None:
     default=None,
     help="Markdown file to write (and a CSV beside it with the same name); default: print the Markdown.",
 )
-def compare(report_a: Path, report_b: Path, out: Path | None) -> None:
-    """Set two rendered reports' paired verdicts side by side: which replicate, which one report alone resolves.
+@click.option(
+    "--pool",
+    is_flag=True,
+    help="Also combine each comparison's two tests (fixed effect): only for reports of independent dataset draws "
+    "(different dataset seeds), not one seed simulated on two machines.",
+)
+def compare(report_a: Path, report_b: Path, out: Path | None, pool: bool) -> None:
+    """Set two rendered reports' paired verdicts side by side: which replicate, which one report alone resolves,
+    and whether they differ by more than their own sampling error.
 
     Reads the report folders only (their tables/*.csv), so they may come from different machines or dataset draws.
     """
     from benchmark.render.agreement import write_comparison
 
-    text = write_comparison(report_a, report_b, out)
+    text = write_comparison(report_a, report_b, out, pool)
     state().out.print(f"comparison: {out}" if out is not None else text, markup=False)
 
 
