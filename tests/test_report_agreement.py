@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -129,3 +130,29 @@ def test_pooling_one_dataset_twice_is_refused(tmp_path):
     assert "delta_pooled" not in compare_reports(a, b).columns  # without pooling, one dataset twice is fine
     result = CliRunner().invoke(main, ["bench", "compare", str(a), str(b), "--pool"])
     assert result.exit_code == 1 and "come from one dataset (`sha256:feed`)" in result.output
+
+
+def _summary(folder: Path, fingerprint: str, seed: int | None) -> Path:
+    """A report.json as render_index writes it, for a dataset simulated with ``seed`` (None: not simulated)."""
+    provenance = None if seed is None else {"generator": "clue-ai-sim", "seed": seed, "counts": {"SAFE": 2}}
+    dataset = {"path": f"data/{fingerprint}", "fingerprint": f"sha256:{fingerprint}", "provenance": provenance}
+    summary = {"profile": "standard", "commit": "0123456789abcdef", "generated": "2026-12-24 00:00 UTC"}
+    summary |= {"devices": ["cpu (AMD EPYC; no bf16 units)"], "fingerprints": [f"sha256:{fingerprint}"]}
+    (folder / "report.json").write_text(json.dumps({**summary, "datasets": [dataset], "specs": {}}))
+    return folder
+
+
+def test_report_json_gives_the_identity_and_one_episode_plan_on_two_machines_is_not_pooled(tmp_path):
+    rows = {"full": _stats(None), "p": _stats(-0.12, 0.002)}
+    amx = _summary(_report(tmp_path / "amx", rows, "header device", fingerprint="amx"), "amx", seed=0)
+    avx2 = _summary(_report(tmp_path / "avx2", rows, "header device", fingerprint="avx2"), "avx2", seed=0)
+    other = _summary(_report(tmp_path / "seed1", rows, "header device", fingerprint="seed1"), "seed1", seed=1)
+    identity = report_identity(avx2)
+    assert identity.device == "cpu (AMD EPYC; no bf16 units)" and identity.commit == "0123456789ab"
+    assert identity.fingerprints == "`sha256:avx2`"
+    with pytest.raises(ConfigError, match="simulated from one episode plan"):
+        compare_reports(amx, avx2, pool=True)
+    assert compare_reports(avx2, other, pool=True).verdict_pooled.tolist() == ["worse"]
+    (other / "report.json").write_text("{}")
+    with pytest.raises(ConfigError, match=r"seed1/report.json: not a report.json that bench render wrote \(KeyError"):
+        report_identity(other)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -16,6 +17,7 @@ from click.testing import CliRunner
 from mlflow.tracking import MlflowClient
 
 from benchmark.plan import plan
+from benchmark.render.agreement import report_identity
 from benchmark.runner import run_specs
 from benchmark.settings import BenchOptions
 from benchmark.spec import load_spec, suite_specs
@@ -371,6 +373,12 @@ def test_reproduce_runs_suite_specs_and_writes_the_report(tiny_setup, mlflow_ser
     index = (out / "README.md").read_text()
     assert "Comparative performance analysis" in index
     assert f"device cpu ({cpu_description()})." in index  # which machine kind: its numerics shape the tables
+    summary = json.loads((out / "report.json").read_text())  # the same identity, for tools (bench compare)
+    assert summary["specs"] == {"comparative": {"runs": 4, "expected": 4, "skipped": None}}
+    assert summary["devices"] == [f"cpu ({cpu_description()})"] and len(summary["fingerprints"]) == 1
+    (dataset,) = summary["datasets"]
+    assert Path(dataset["path"]).name == "tiny" and dataset["fingerprint"] == summary["fingerprints"][0]
+    assert report_identity(out).device == f"cpu ({cpu_description()})"
     unknown = CliRunner().invoke(main, ["reproduce", "--only", "nope"])
     assert unknown.exit_code == 1 and "unknown spec(s) ['nope']" in unknown.output
 

@@ -26,6 +26,7 @@ seed on two machines are not, and one dataset twice is refused.
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from dataclasses import dataclass
@@ -54,20 +55,46 @@ _HEADER = {
 
 @dataclass(frozen=True)
 class ReportIdentity:
-    """What a report says it came from (its index's header), so a comparison says which runs it set side by side."""
+    """What a report says it came from, so a comparison says which runs it set side by side: its ``report.json``
+    where render wrote one, else its index's header (reports rendered before report.json existed)."""
 
     folder: Path
     profile: str
     commit: str
     device: str
     fingerprints: str
+    plans: frozenset[str] = frozenset()  # the simulated datasets' episode plans (generator, seed, counts), if known
 
 
 def report_identity(folder: Path) -> ReportIdentity:
+    summary = folder / "report.json"
+    if summary.is_file():
+        return _from_summary(folder, summary)
     index = folder / "README.md"
     text = index.read_text(encoding="utf-8") if index.is_file() else ""
     found = {key: (m.group(1).strip() if (m := pattern.search(text)) else "?") for key, pattern in _HEADER.items()}
     return ReportIdentity(folder=folder, **found)
+
+
+def _from_summary(folder: Path, summary: Path) -> ReportIdentity:
+    try:
+        data = json.loads(summary.read_text(encoding="utf-8"))
+        plans = {
+            json.dumps({key: d["provenance"].get(key) for key in ("generator", "seed", "counts")}, sort_keys=True)
+            for d in data["datasets"]
+            if d.get("provenance")
+        }
+        return ReportIdentity(
+            folder=folder,
+            profile=str(data["profile"]),
+            commit=str(data["commit"])[:12],
+            device=", ".join(data["devices"]) or "?",
+            fingerprints=", ".join(f"`{f}`" for f in data["fingerprints"]) or "none",
+            plans=frozenset(plans),
+        )
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, AttributeError) as error:
+        problem = f"{type(error).__name__}: {error}"
+        raise ConfigError(f"{summary}: not a report.json that bench render wrote ({problem})") from None
 
 
 def _tables(folder: Path) -> dict[str, Path]:
@@ -181,6 +208,11 @@ def _refuse_one_dataset(a: ReportIdentity, b: ReportIdentity) -> None:
         raise ConfigError(
             f"{a.folder} and {b.folder} come from one dataset ({a.fingerprints}): pooling their tests would count "
             "its episodes twice; pool reports of independent draws (different dataset seeds)"
+        )
+    if shared := a.plans & b.plans:
+        raise ConfigError(
+            f"{a.folder} and {b.folder} were simulated from one episode plan ({sorted(shared)[0]}): the same scenes "
+            "and splits on two machines are not independent draws; pool reports of different dataset seeds"
         )
 
 

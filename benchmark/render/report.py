@@ -74,6 +74,7 @@ class SpecReport:
     fingerprints: set[str] = field(default_factory=set)
     provenance: set[str] = field(default_factory=set)
     devices: set[str] = field(default_factory=set)
+    datasets: set[tuple[str, str]] = field(default_factory=set)  # (folder, fingerprint) its runs trained on
     seeds_found: int = 0
     seeds_expected: int = 0
     ignored: int = 0  # finished runs of older configurations of the same variants
@@ -413,7 +414,9 @@ def render_spec(
             logger.warning("%s: no runs recorded under profile %r; its runs are under %s", spec.name, profile, recorded)
     for runs in grouped.values():
         for run in runs:
-            report.fingerprints.add(run.data.tags.get("dataset_fingerprint", "?"))
+            fingerprint = run.data.tags.get("dataset_fingerprint", "?")
+            report.fingerprints.add(fingerprint)
+            report.datasets.add((run.data.params.get("dataset_path", "?"), fingerprint))
             report.provenance.add(run.data.tags.get("weights_provenance", "none"))
             device, cpu = run.data.tags.get("device", "?"), run.data.tags.get("cpu")
             report.devices.add(f"{device} ({cpu})" if cpu else device)
@@ -440,10 +443,11 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
     provenance = sorted(set().union(*(r.provenance for r in reports))) if reports else []
     devices = sorted(set().union(*(r.devices for r in reports))) if reports else []
     random_weights = any(_recorded_weights(p).get("weights") == "random" for p in provenance)
+    generated = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     lines = [
         "# CLUE-AI reproduction report",
         "",
-        f"Generated {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')} from runs recorded in MLflow, "
+        f"Generated {generated} from runs recorded in MLflow, "
         f"profile `{profile}`, commit `{commit[:12]}`, device {', '.join(devices) or '?'}.",
         "",
         "**What these numbers are.** They come from the suite's *simulated* pybullet dataset, not from the "
@@ -466,8 +470,9 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
         "where they do not, with the MDE, the smallest difference in F-score points these pairs resolve with 80 % "
         "power (`not resolved (MDE 5.1)`: a difference that large would most likely have shown). Chance is about "
         "14 % F-score for seven classes. The tests resample test episodes and "
-        "seeds, not datasets: a difference resolved here is resolved for this dataset draw (its fingerprint below), "
-        "and docs/benchmark.md says which of the quick profile's findings a second draw repeated.",
+        "seeds, not datasets: a difference resolved here is resolved for this dataset draw (its fingerprint below); "
+        "`clue-ai bench compare` sets two reports side by side and pools independent draws (docs/benchmark.md). "
+        "`report.json` beside this page holds its profile, commit, devices and datasets for tools.",
         "",
         f"- dataset fingerprint(s): {', '.join(f'`{f}`' for f in fingerprints) or 'none'}",
         f"- weights provenance: {'; '.join(f'`{p}`' for p in provenance) or 'none'}",
@@ -491,7 +496,34 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
     path = out / "README.md"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))
+    summary = {
+        "profile": profile,
+        "commit": commit,
+        "generated": generated,
+        "devices": devices,
+        "fingerprints": fingerprints,
+        "datasets": dataset_origins(set().union(*(r.datasets for r in reports)) if reports else set()),
+        "specs": {
+            r.spec.name: {"runs": r.seeds_found, "expected": r.seeds_expected, "skipped": r.skipped} for r in reports
+        },
+    }
+    (out / "report.json").write_text(json.dumps(summary, indent=2) + "\n")
     return path
+
+
+def dataset_origins(datasets: set[tuple[str, str]]) -> list[dict[str, Any]]:
+    """Each (folder, fingerprint) the runs trained on, with how its ``dataset.yaml`` says it was made (the
+    simulator's seed and counts fix its episode plan: what tells two draws from one draw on two machines);
+    ``provenance`` is null where the folder is gone or does not say."""
+    origins = []
+    for folder, fingerprint in sorted(datasets):
+        try:
+            info = yaml.safe_load((Path(folder) / "dataset.yaml").read_text(encoding="utf-8"))
+        except (OSError, yaml.YAMLError, UnicodeDecodeError):
+            info = None
+        provenance = info.get("provenance") if isinstance(info, dict) else None
+        origins.append({"path": folder, "fingerprint": fingerprint, "provenance": provenance or None})
+    return origins
 
 
 def render_reproduction(
