@@ -105,7 +105,13 @@ def test_the_reports_difference_is_measured_in_their_own_standard_errors_and_poo
     rows_b = {"full": _stats(None), "p": _stats(-0.03, 0.3, mde=0.05), "a": _stats(-0.02, 0.5, mde=0.08)}
     a = _report(tmp_path / "seed0", rows_a, "cpu", fingerprint="draw0")
     b = _report(tmp_path / "seed1", rows_b, "cpu", fingerprint="draw1")
-    comparison = compare_reports(a, b, pool=True).set_index("variant")
+    tables = a / "tables"  # a table only one report holds: not comparable, and no number to pool
+    (tables / "comparative.csv").write_bytes((tables / "modality_attention.csv").read_bytes())
+    comparison = compare_reports(a, b, pool=True)
+    only_a = comparison[comparison.table == "comparative"]
+    assert set(only_a.agreement) == {"not comparable"} and only_a.z_between.isna().all()
+    assert only_a.delta_pooled.isna().all() and set(only_a.verdict_pooled) == {""}
+    comparison = comparison[comparison.table == "modality_attention"].set_index("variant")
     z_sum = norm.ppf(1 - 0.05 / 2 / 2) + norm.ppf(0.8)  # each table sized its MDEs at Holm's first step of 2 tests
     se_p, se_a = 5.0 / z_sum, 8.0 / z_sum
     p = comparison.loc["p"]

@@ -189,6 +189,8 @@ def compare_reports(a: Path, b: Path, pool: bool = False) -> pd.DataFrame:
         merged.insert(0, "table", name)
         frames.append(merged)
     out = pd.concat(frames, ignore_index=True)
+    numbers = [f"{column}_{side}" for column in ("delta", "mde", "se") for side in "ab"]
+    out[numbers] = out[numbers].astype(float)  # a table one report lacks leaves object columns
     out[["verdict_a", "verdict_b"]] = out[["verdict_a", "verdict_b"]].fillna("absent")
     out = out[(out.verdict_a != "reference") & (out.verdict_b != "reference")]
     # a table built from another's runs (time_elapsed from feature_extraction's) repeats its comparisons: once each
