@@ -89,7 +89,9 @@ def _run(run_id: str, label: str, seed: int, f1: float, csv: bytes) -> SimpleNam
     tags = {"profile": "quick", "variant": label, "variant_hash": label, "seed": str(seed), "seeds_planned": "2"}
     metrics = {"precision": f1, "recall": f1, "f1": f1}
     return SimpleNamespace(
-        info=SimpleNamespace(run_id=run_id, start_time=seed), data=SimpleNamespace(tags=tags, metrics=metrics), csv=csv
+        info=SimpleNamespace(run_id=run_id, start_time=seed),
+        data=SimpleNamespace(tags=tags, metrics=metrics, params={"dataset_path": "data/sim-quick"}),
+        csv=csv,
     )
 
 
