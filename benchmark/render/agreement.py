@@ -197,8 +197,7 @@ def compare_reports(a: Path, b: Path, pool: bool = False) -> pd.DataFrame:
     out = out.drop_duplicates(subset=_SAME_COMPARISON).reset_index(drop=True)
     out["agreement"] = [agreement(r.verdict_a, r.delta_a, r.verdict_b, r.delta_b) for r in out.itertuples(index=False)]
     tested = out.verdict_a.isin(TESTED) & out.verdict_b.isin(TESTED)
-    se_a, se_b = out.se_a.astype(float), out.se_b.astype(float)
-    out["z_between"] = ((out.delta_a - out.delta_b) / np.hypot(se_a, se_b)).where(tested)
+    out["z_between"] = ((out.delta_a - out.delta_b) / np.hypot(out.se_a, out.se_b)).where(tested)
     out["p_between_holm"] = holm(list(2 * stats.norm.sf(out.z_between.abs())))
     if pool:
         _pool(out, tested)
@@ -220,7 +219,7 @@ def _refuse_one_dataset(a: ReportIdentity, b: ReportIdentity) -> None:
 
 def _pool(out: pd.DataFrame, tested: pd.Series) -> None:
     """Add the fixed-effect combination of each comparison both reports tested (in place)."""
-    weight_a, weight_b = 1 / out.se_a.astype(float) ** 2, 1 / out.se_b.astype(float) ** 2
+    weight_a, weight_b = 1 / out.se_a**2, 1 / out.se_b**2
     out["delta_pooled"] = ((weight_a * out.delta_a + weight_b * out.delta_b) / (weight_a + weight_b)).where(tested)
     out["se_pooled"] = (1 / np.sqrt(weight_a + weight_b)).where(tested)
     p = pd.Series(2 * stats.norm.sf((out.delta_pooled / out.se_pooled).abs()), index=out.index)
