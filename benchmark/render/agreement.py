@@ -2,17 +2,17 @@
 
 A difference resolved on one machine kind or one dataset draw, and not on another, is a result for that draw,
 not yet a finding (docs/benchmark.md). This reads only what ``bench render`` wrote into each report folder (its
-``tables/*.csv`` and the index's header), never MLflow, so reports from different machines, stores and commits
-can be set side by side: the committed AMX ``reports/standard/`` against an AVX2 run, a second dataset draw
-against the first.
+``tables/*.csv`` and ``report.json``, or the index's header for reports older than it), never MLflow, so reports
+from different machines, stores and commits can be set side by side: the committed AMX ``reports/standard/``
+against an AVX2 run, a second dataset draw against the first.
 
 Each comparison (table, row, metric) gets one of :data:`AGREEMENTS`: ``replicated`` (resolved the same way in
 both), ``contradicted`` (resolved in opposite directions), ``A only`` / ``B only`` (resolved in one report, not in
 the other; the other's difference has the same sign unless it says ``opposite sign``), ``neither`` (resolved in
 neither) or ``not comparable`` (missing or untested in one of them).
 
-Verdicts alone overstate disagreement: two tests of one true difference near their MDE each resolve it about
-half the time. So each comparison also gets ``z_between``, the reports' difference in Δ in units of its
+Verdicts alone overstate disagreement: a true difference below the tests' MDE is resolved in some runs and not
+in others. So each comparison also gets ``z_between``, the reports' difference in Δ in units of its
 standard error (each report's SE is read back from its MDE column: :func:`benchmark.render.stats.standard_error_of`
 at the level its table's Holm family sized it), with a two-sided p Holm-corrected over the page: a difference
 *beyond noise* is one the reports' own sampling error does not explain. Reports of one episode plan (the same
@@ -20,8 +20,8 @@ dataset seed simulated on two machines) share their splits' episodes, which make
 
 ``pool=True`` combines the two reports' tests of each comparison as two independent measurements (fixed-effect,
 inverse-variance weights, normal approximation): pooled Δ, SE, p Holm-corrected within each table's metric as
-the reports' were, MDE and verdict. Only for *independent* draws (different dataset seeds); two runs of one
-seed on two machines are not, and one dataset twice is refused.
+the reports' were, MDE and verdict. Only for *independent* draws (different dataset seeds): one dataset twice,
+or one episode plan (simulator, seed, counts in ``report.json``) on two machines, is refused.
 """
 
 from __future__ import annotations
