@@ -71,7 +71,6 @@ class SpecReport:
     spec: ExperimentSpec
     files: list[Path] = field(default_factory=list)
     markdown: list[str] = field(default_factory=list)
-    fingerprints: set[str] = field(default_factory=set)
     provenance: set[str] = field(default_factory=set)
     devices: set[str] = field(default_factory=set)
     datasets: set[tuple[str, str]] = field(default_factory=set)  # (folder, fingerprint) its runs trained on
@@ -414,9 +413,9 @@ def render_spec(
             logger.warning("%s: no runs recorded under profile %r; its runs are under %s", spec.name, profile, recorded)
     for runs in grouped.values():
         for run in runs:
-            fingerprint = run.data.tags.get("dataset_fingerprint", "?")
-            report.fingerprints.add(fingerprint)
-            report.datasets.add((run.data.params.get("dataset_path", "?"), fingerprint))
+            report.datasets.add(
+                (run.data.params.get("dataset_path", "?"), run.data.tags.get("dataset_fingerprint", "?"))
+            )
             report.provenance.add(run.data.tags.get("weights_provenance", "none"))
             device, cpu = run.data.tags.get("device", "?"), run.data.tags.get("cpu")
             report.devices.add(f"{device} ({cpu})" if cpu else device)
@@ -439,7 +438,8 @@ def _recorded_weights(provenance: str) -> dict[str, Any]:
 
 def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit: str, paper: dict[str, Any]) -> Path:
     """``reports/README.md``: every table and figure beside the paper's values, with provenance."""
-    fingerprints = sorted(set().union(*(r.fingerprints for r in reports))) if reports else []
+    datasets = set().union(*(r.datasets for r in reports))
+    fingerprints = sorted({fingerprint for _, fingerprint in datasets})
     provenance = sorted(set().union(*(r.provenance for r in reports))) if reports else []
     devices = sorted(set().union(*(r.devices for r in reports))) if reports else []
     random_weights = any(_recorded_weights(p).get("weights") == "random" for p in provenance)
@@ -502,7 +502,7 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
         "generated": generated,
         "devices": devices,
         "fingerprints": fingerprints,
-        "datasets": dataset_origins(set().union(*(r.datasets for r in reports)) if reports else set()),
+        "datasets": dataset_origins(datasets),
         "specs": {
             r.spec.name: {"runs": r.seeds_found, "expected": r.seeds_expected, "skipped": r.skipped} for r in reports
         },
