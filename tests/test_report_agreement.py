@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 from scipy.stats import norm
 
-from benchmark.render.agreement import agreement, compare_reports, report_identity
+from benchmark.render.agreement import agreement, compare_reports, compare_rows, report_identity
 from benchmark.render.stats import RowStats
 from benchmark.render.tables import Table, TableRow, to_csv
 from clue_ai.cli import main
@@ -162,3 +162,36 @@ def test_report_json_gives_the_identity_and_one_episode_plan_on_two_machines_is_
     (other / "report.json").write_text("{}")
     with pytest.raises(ConfigError, match=r"seed1/report.json: not a report.json that bench render wrote \(KeyError"):
         report_identity(other)
+
+
+def test_the_rows_own_values_name_the_one_row_that_moved_counted_once(tmp_path):
+    """A reference that moved between two draws shifts every Δ of its table; the rows' own values say it was the
+    reference, counted once however many tables hold its runs (under any label)."""
+
+    def row(value: float, se: float, delta: float | None = None) -> RowStats:
+        half = 1.959964 * se
+        interval = {"ci_low": value - half, "ci_high": value + half}
+        if delta is None:
+            return RowStats(n=500, value=value, **interval, is_reference=True)
+        return RowStats(n=500, value=value, **interval, delta=delta, p=0.01, p_holm=0.01, mde=0.05)
+
+    rows_a = {"full": row(0.70, 0.01), "p": row(0.60, 0.01, -0.10), "a": row(0.65, 0.02, -0.05)}
+    rows_b = {"full": row(0.80, 0.01), "p": row(0.61, 0.01, -0.19), "a": row(0.65, 0.02, -0.15)}
+    a = _report(tmp_path / "seed0", rows_a, "cpu", fingerprint="draw0")
+    b = _report(tmp_path / "seed1", rows_b, "cpu", fingerprint="draw1")
+    for report, rows in ((a, rows_a), (b, rows_b)):  # the full model's runs again, as another table's reference
+        renamed = [TableRow("square", {"f1": MeanStd(rows["full"].value, 0.05, 3)}, {}, 3, 3, rows["full"])]
+        (report / "tables" / "audio_kernels.csv").write_text(to_csv(Table("audio_kernels", "K", ["f1"], renamed)))
+    moved = compare_rows(a, b).set_index("variant")
+    assert sorted(moved.index) == ["a", "p", "square"]  # "full" is the first table's "square" again: counted once
+    assert moved.loc["square"].z == pytest.approx(-10.0 / np.sqrt(2), rel=1e-4) and moved.loc["square"].p_holm < 0.05
+    assert moved.loc["square"].reference_a and not moved.loc["p"].reference_a
+    assert moved.loc["a"].z == pytest.approx(0.0, abs=1e-6)  # the Δ moved by 10 points, the row did not
+    assert moved.loc["p"].p_holm == pytest.approx(2 * 2 * norm.sf(1 / np.sqrt(2)), rel=1e-4)  # Holm, second of 3
+    out = tmp_path / "agreement.md"
+    result = CliRunner().invoke(main, ["bench", "compare", str(a), str(b), "--pool", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    text = out.read_text()
+    assert "**1** moved beyond noise" in text
+    assert "Largest: audio_kernels / square (reference) f1 70.0 → 80.0 (z -7.07, beyond noise)" in text
+    assert pd.read_csv(tmp_path / "agreement-rows.csv").variant.tolist() == ["square", "a", "p"]

@@ -17,6 +17,8 @@ standard error (each report's SE is read back from its MDE column: :func:`benchm
 at the level its table's Holm family sized it), with a two-sided p Holm-corrected over the page: a difference
 *beyond noise* is one the reports' own sampling error does not explain. Reports of one episode plan (the same
 dataset seed simulated on two machines) share their splits' episodes, which makes this check conservative.
+A table's Δs share its reference row, so :func:`compare_rows` also sets the rows' own values side by side: which
+row moved between the reports.
 
 ``pool=True`` combines the two reports' tests of each comparison as two independent measurements (fixed-effect,
 inverse-variance weights, normal approximation): pooled Δ, SE, p Holm-corrected within each table's metric as
@@ -29,6 +31,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,6 +47,8 @@ TESTED = RESOLVED | {"not resolved"}  # RowStats.verdict's values for a row comp
 _COLUMNS = ["variant", "metric", "delta", "mde", "se", "verdict"]  # one table's comparisons, as verdicts() returns them
 AGREEMENTS = ("replicated", "contradicted", "A only", "B only", "neither", "not comparable")
 _SAME_COMPARISON = ["variant", "metric", "delta_a", "verdict_a", "delta_b", "verdict_b"]
+ROWS_NAMED = 3  # the rows that moved most, named on the page
+_ROW_COLUMNS = ["variant", "metric", "value", "se", "reference"]  # one table's rows' own values (row_values)
 _DELTA = re.compile(r"^delta_(?P<metric>.+)_vs_reference$")
 _HEADER = {
     "profile": re.compile(r"profile `([^`]+)`"),
@@ -108,13 +113,7 @@ def _tables(folder: Path) -> dict[str, Path]:
 
 def verdicts(path: Path) -> pd.DataFrame:
     """One table CSV's paired comparisons: variant, metric, delta, mde, se (points) and verdict, one row each."""
-    try:
-        table = pd.read_csv(path, dtype={"variant": str}, keep_default_na=False)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
-        raise ConfigError(f"{path}: not a readable table CSV ({error})") from None
-    metrics = [m.group("metric") for column in table.columns if (m := _DELTA.match(column))]
-    if "variant" not in table.columns or not metrics:
-        raise ConfigError(f"{path}: no 'variant' and 'delta_<metric>_vs_reference' columns; not a bench table")
+    table, metrics = _read_table(path)
     rows = []
     for metric in metrics:
         verdict, p = (_column(table, name, metric) for name in ("verdict", "p_value"))
@@ -135,6 +134,35 @@ def verdicts(path: Path) -> pd.DataFrame:
                 }
             )
     return pd.DataFrame(rows, columns=_COLUMNS)
+
+
+def _read_table(path: Path) -> tuple[pd.DataFrame, list[str]]:
+    """A table CSV and its tested metrics (those with a ``delta_<metric>_vs_reference`` column)."""
+    try:
+        table = pd.read_csv(path, dtype={"variant": str}, keep_default_na=False)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
+        raise ConfigError(f"{path}: not a readable table CSV ({error})") from None
+    metrics = [m.group("metric") for column in table.columns if (m := _DELTA.match(column))]
+    if "variant" not in table.columns or not metrics:
+        raise ConfigError(f"{path}: no 'variant' and 'delta_<metric>_vs_reference' columns; not a bench table")
+    return table, metrics
+
+
+def row_values(path: Path) -> pd.DataFrame:
+    """One table CSV's rows' own pooled values: variant, metric, value and se (points; the SE read from the row's
+    95 % bootstrap CI as ``(high - low) / (2 z_0.975)``), and whether the row is its table's reference."""
+    table, metrics = _read_table(path)
+    z = stats.norm.ppf(1 - ALPHA / 2)
+    rows = []
+    for metric in metrics:
+        columns = [f"{metric}_pooled", f"{metric}_ci_low", f"{metric}_ci_high"]
+        if missing := [c for c in columns if c not in table.columns]:
+            raise ConfigError(f"{path}: column(s) {missing} missing beside delta_{metric}_vs_reference")
+        for _, row in table.iterrows():
+            value, low, high = (_number(row[c], path, metric) for c in columns)
+            se, reference = (high - low) / (2 * z), row.get(_column(table, "verdict", metric)) == "reference"
+            rows.append({"variant": row["variant"], "metric": metric, "value": value, "se": se, "reference": reference})
+    return pd.DataFrame(rows, columns=_ROW_COLUMNS)
 
 
 def _column(table: pd.DataFrame, name: str, metric: str) -> str:
@@ -172,25 +200,9 @@ def compare_reports(a: Path, b: Path, pool: bool = False) -> pd.DataFrame:
     A comparison another table already holds with the same numbers in both reports (the same runs, as
     ``time_elapsed`` re-tabulates ``feature_extraction``'s) is kept once, under the first table by name.
     """
-    tables_a, tables_b = _tables(a), _tables(b)
     if pool:
         _refuse_one_dataset(report_identity(a), report_identity(b))
-    absent = pd.DataFrame(columns=_COLUMNS)  # a table only the other report holds
-    frames = []
-    for name in sorted(set(tables_a) | set(tables_b)):
-        merged = pd.merge(
-            verdicts(tables_a[name]) if name in tables_a else absent,
-            verdicts(tables_b[name]) if name in tables_b else absent,
-            on=["variant", "metric"],
-            how="outer",
-            suffixes=("_a", "_b"),
-            sort=False,
-        )
-        merged.insert(0, "table", name)
-        frames.append(merged)
-    out = pd.concat(frames, ignore_index=True)
-    numbers = [f"{column}_{side}" for column in ("delta", "mde", "se") for side in "ab"]
-    out[numbers] = out[numbers].astype(float)  # a table one report lacks leaves object columns
+    out = _side_by_side(a, b, verdicts, _COLUMNS)
     out[["verdict_a", "verdict_b"]] = out[["verdict_a", "verdict_b"]].fillna("absent")
     out = out[(out.verdict_a != "reference") & (out.verdict_b != "reference")]
     # a table built from another's runs (time_elapsed from feature_extraction's) repeats its comparisons: once each
@@ -201,6 +213,49 @@ def compare_reports(a: Path, b: Path, pool: bool = False) -> pd.DataFrame:
     out["p_between_holm"] = holm(list(2 * stats.norm.sf(out.z_between.abs())))
     if pool:
         _pool(out, tested)
+    return out
+
+
+def compare_rows(a: Path, b: Path) -> pd.DataFrame:
+    """Every row both reports hold, its own pooled value in each (the reference rows' too), and their difference
+    over its standard error: ``z`` and its two-sided p Holm-corrected over the page.
+
+    Why beside :func:`compare_reports`: every Δ of a table shares its reference row, so one reference that moved
+    between two draws moves all of them, and their Σz² counts that one shift as many times as the table has rows.
+    The rows' own values say which row moved. They do not say whether two draws may be pooled: a draw's rows share
+    its test episodes, so a harder draw lowers every row together, and the Δs are what cancel that. The SEs come
+    from bootstrap CIs over each row's pooled predictions, in which an episode tested by several seeds counts
+    several times, so this check, unlike the Δs' (whose SEs were measured against the seeds'), is liberal.
+    """
+    out = _side_by_side(a, b, row_values, _ROW_COLUMNS)
+    out = out.dropna(subset=["value_a", "value_b"])
+    # one row's runs in several tables (the full model is the reference of four), under any label: once, the first
+    out = out.drop_duplicates(subset=["metric", "value_a", "se_a", "value_b", "se_b"]).reset_index(drop=True)
+    out["z"] = (out.value_a - out.value_b) / np.hypot(out.se_a, out.se_b)
+    out["p_holm"] = holm(list(2 * stats.norm.sf(out.z.abs())))
+    return out
+
+
+def _side_by_side(a: Path, b: Path, read: Callable[[Path], pd.DataFrame], columns: list[str]) -> pd.DataFrame:
+    """``read`` of every table either report holds, merged on (variant, metric) with ``_a``/``_b`` suffixes; a
+    table or row one report lacks is NaN on its side."""
+    tables_a, tables_b = _tables(a), _tables(b)
+    absent = pd.DataFrame(columns=columns)
+    frames = []
+    for name in sorted(set(tables_a) | set(tables_b)):
+        merged = pd.merge(
+            read(tables_a[name]) if name in tables_a else absent,
+            read(tables_b[name]) if name in tables_b else absent,
+            on=["variant", "metric"],
+            how="outer",
+            suffixes=("_a", "_b"),
+            sort=False,
+        )
+        merged.insert(0, "table", name)
+        frames.append(merged)
+    out = pd.concat(frames, ignore_index=True)
+    numbers = [f"{column}_{side}" for column in columns if column in ("delta", "mde", "se", "value") for side in "ab"]
+    out[numbers] = out[numbers].astype(float)  # a table one report lacks leaves object columns
     return out
 
 
@@ -261,6 +316,25 @@ def _between(comparison: pd.DataFrame) -> list[str]:
     ]
 
 
+def _rows_moved(rows: pd.DataFrame) -> list[str]:
+    """The summary of the rows' own values: which rows moved between the reports beyond their noise."""
+    if rows.empty:
+        return []
+    q, moved = float((rows.z**2).sum()), int((rows.p_holm < ALPHA).sum())
+    largest = rows.loc[rows.z.abs().sort_values(ascending=False).index[:ROWS_NAMED]]
+    named = "; ".join(
+        f"{r.table} / {r.variant}{' (reference)' if r.reference_a or r.reference_b else ''} {r.metric} "
+        f"{r.value_a:.1f} → {r.value_b:.1f} (z {r.z:+.2f}{', beyond noise' if r.p_holm < ALPHA else ''})"
+        for r in largest.itertuples(index=False)
+    )
+    return [
+        f"The rows' own values (each row's pooled value, reference rows included, over its bootstrap SE; liberal, "
+        f"and a harder draw moves every row: `compare_rows`): Σz² = {q:.1f} over {len(rows)} rows, mean z "
+        f"{rows.z.mean():+.2f}; **{moved}** moved beyond noise (Holm over the page). Largest: {named}.",
+        "",
+    ]
+
+
 def _median_mdes(comparison: pd.DataFrame, pooled: bool) -> list[str]:
     """Median MDE per table, for each report (and pooled): what each could resolve."""
     columns = ["mde_a", "mde_b", *(["mde_pooled"] if pooled else [])]
@@ -272,9 +346,12 @@ def _median_mdes(comparison: pd.DataFrame, pooled: bool) -> list[str]:
     return [*lines, ""]
 
 
-def to_markdown(comparison: pd.DataFrame, a: ReportIdentity, b: ReportIdentity) -> str:
+def to_markdown(
+    comparison: pd.DataFrame, a: ReportIdentity, b: ReportIdentity, rows: pd.DataFrame | None = None
+) -> str:
     """The comparison as a Markdown page: which runs, a count per agreement, the reports' differences against
-    their noise, median MDEs, then every comparison (with the pooled test when ``compare_reports`` pooled)."""
+    their noise (and, given ``rows`` from :func:`compare_rows`, the rows that moved), median MDEs, then every
+    comparison (with the pooled test when ``compare_reports`` pooled)."""
     pooled = "verdict_pooled" in comparison.columns
     lines = ["# Do two reports agree?", ""]
     for key, ident in (("A", a), ("B", b)):
@@ -294,6 +371,7 @@ def to_markdown(comparison: pd.DataFrame, a: ReportIdentity, b: ReportIdentity) 
         "Counts: " + ", ".join(f"{name} {int(counts.get(name, 0))}" for name in AGREEMENTS) + ".",
         "",
         *_between(comparison),
+        *(_rows_moved(rows) if rows is not None else []),
     ]
     if pooled:
         resolved = comparison.verdict_pooled.isin(RESOLVED)
@@ -318,12 +396,13 @@ def to_markdown(comparison: pd.DataFrame, a: ReportIdentity, b: ReportIdentity) 
 
 
 def write_comparison(a: Path, b: Path, out: Path | None, pool: bool = False) -> str:
-    """Compare reports ``a`` and ``b`` (pooling their tests with ``pool``); write ``out`` (Markdown) and its CSV
-    twin when given; return the Markdown."""
-    comparison = compare_reports(a, b, pool)
-    text = to_markdown(comparison, report_identity(a), report_identity(b))
+    """Compare reports ``a`` and ``b`` (pooling their tests with ``pool``); write ``out`` (Markdown), its CSV twin
+    and the rows' own values (``<out>-rows.csv``) when given; return the Markdown."""
+    comparison, rows = compare_reports(a, b, pool), compare_rows(a, b)
+    text = to_markdown(comparison, report_identity(a), report_identity(b), rows)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text, encoding="utf-8")
         comparison.to_csv(out.with_suffix(".csv"), index=False, float_format="%.4f")
+        rows.to_csv(out.with_name(f"{out.stem}-rows.csv"), index=False, float_format="%.4f")
     return text
