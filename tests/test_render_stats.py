@@ -100,8 +100,25 @@ def test_every_table_says_what_its_unresolved_rows_could_have_resolved():
     assert f"do not tell close (MDE {mde}) apart from good" in significance_note(table)
     assert f"& {mde} & not resolved (MDE {mde}) \\\\" in to_latex(table)
     header, reference, tested = to_csv(table).splitlines()
-    assert header.endswith(",p_holm,mde_f1,verdict") and reference.endswith(",,,,,reference")
-    assert tested.endswith(f",{100 * statistics['close'].mde:.4f},not resolved")
+    assert header.endswith(",p_holm,mde_f1,verdict,se_episodes_f1") and reference.endswith(",,,,,reference,")
+    close = statistics["close"]
+    assert tested.endswith(f",{100 * close.mde:.4f},not resolved,{100 * close.se_episodes:.4f}")
+    ratio = f"the differences' standard errors are median {close.se_episodes / close.se:.2f}× the tests'"
+    assert f"over test episodes (the unit a claim about new episodes resamples) {ratio}" in significance_note(table)
+
+
+def test_the_se_over_episodes_counts_an_episode_once_however_many_seeds_test_it():
+    good, close = _rows(0.85, seed=1), _rows(0.7, seed=5)  # 3 seeds test the same 40 episodes
+    one, four = paired_test(close, good), paired_test(_replicated(close, 4), _replicated(good, 4))
+    assert four.se / one.se == pytest.approx(0.5, rel=0.1)  # the test: four times the pairs
+    assert four.se_episodes == pytest.approx(one.se_episodes)  # over episodes: the same 40, each counted once
+
+    def distinct(rows: Predictions) -> Predictions:  # every (seed, episode) pair its own episode
+        keys = tuple((seed, f"{seed}-{episode}") for seed, episode in rows.keys)
+        return Predictions(keys, rows.truth, rows.predicted, rows.n_classes)
+
+    alone = paired_test(distinct(close), distinct(good))
+    assert alone.se_episodes / alone.se == pytest.approx(1.0, rel=0.15)  # one pair an episode: the test's own size
 
 
 def test_holm_matches_the_textbook_example():

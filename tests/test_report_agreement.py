@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -195,3 +196,22 @@ def test_the_rows_own_values_name_the_one_row_that_moved_counted_once(tmp_path):
     assert "**1** moved beyond noise" in text
     assert "Largest: audio_kernels / square (reference) f1 70.0 → 80.0 (z -7.07, beyond noise)" in text
     assert pd.read_csv(tmp_path / "agreement-rows.csv").variant.tolist() == ["square", "a", "p"]
+
+
+def test_pooling_over_episodes_uses_each_reports_se_over_episodes_where_both_give_one(tmp_path):
+    def tested(delta: float, se_episodes: float) -> RowStats:
+        return replace(_stats(delta, 0.01, mde=0.05), se_episodes=se_episodes)
+
+    a = _report(tmp_path / "seed0", {"full": _stats(None), "p": tested(-0.12, 0.03)}, "cpu", fingerprint="draw0")
+    b = _report(tmp_path / "seed1", {"full": _stats(None), "p": tested(-0.03, 0.04)}, "cpu", fingerprint="draw1")
+    pooled = compare_reports(a, b, pool=True).iloc[0]
+    assert pooled.delta_pooled == pytest.approx(-7.5)  # the tests' weights (their MDEs are equal): the plain mean
+    assert pooled.se_pooled_episodes == pytest.approx(np.hypot(3.0, 4.0) / 2)  # ½ Δ_a + ½ Δ_b over episodes
+    assert pooled.p_pooled_episodes_holm == pytest.approx(2 * norm.sf(7.5 / 2.5))
+    assert pooled.verdict_pooled_episodes == "worse"
+    text = CliRunner().invoke(main, ["bench", "compare", str(a), str(b), "--pool"]).output
+    assert "| pooled, over episodes |" in text and "**1** of 1 resolved." in text
+    old = _report(tmp_path / "old", {"full": _stats(None), "p": _stats(-0.05, 0.01, mde=0.05)}, "cpu", "draw2")
+    without = compare_reports(a, old, pool=True).iloc[0]  # rendered before the SE over episodes: none to pool
+    assert without.verdict_pooled == "worse" and without.verdict_pooled_episodes == ""
+    assert "over episodes" not in CliRunner().invoke(main, ["bench", "compare", str(a), str(old), "--pool"]).output

@@ -44,7 +44,7 @@ from clue_ai.errors import ConfigError
 
 RESOLVED = {"better", "worse"}
 TESTED = RESOLVED | {"not resolved"}  # RowStats.verdict's values for a row compared with its reference
-_COLUMNS = ["variant", "metric", "delta", "mde", "se", "verdict"]  # one table's comparisons, as verdicts() returns them
+_COLUMNS = ["variant", "metric", "delta", "mde", "se", "se_episodes", "verdict"]  # one table's comparisons (verdicts)
 AGREEMENTS = ("replicated", "contradicted", "A only", "B only", "neither", "not comparable")
 _SAME_COMPARISON = ["variant", "metric", "delta_a", "verdict_a", "delta_b", "verdict_b"]
 ROWS_NAMED = 3  # the rows that moved most, named on the page
@@ -130,6 +130,8 @@ def verdicts(path: Path) -> pd.DataFrame:
                     "delta": _number(row[f"delta_{metric}_vs_reference"], path, metric),
                     "mde": mde,
                     "se": standard_error_of(mde, family_alpha),
+                    # rendered before the SE over episodes existed: none
+                    "se_episodes": _number(row.get(f"se_episodes_{metric}", ""), path, metric),
                     "verdict": str(row[verdict]) or "not tested",
                 }
             )
@@ -254,7 +256,12 @@ def _side_by_side(a: Path, b: Path, read: Callable[[Path], pd.DataFrame], column
         merged.insert(0, "table", name)
         frames.append(merged)
     out = pd.concat(frames, ignore_index=True)
-    numbers = [f"{column}_{side}" for column in columns if column in ("delta", "mde", "se", "value") for side in "ab"]
+    numbers = [
+        f"{column}_{side}"
+        for column in columns
+        if column not in ("variant", "metric", "verdict", "reference")
+        for side in "ab"
+    ]
     out[numbers] = out[numbers].astype(float)  # a table one report lacks leaves object columns
     return out
 
@@ -273,20 +280,26 @@ def _refuse_one_dataset(a: ReportIdentity, b: ReportIdentity) -> None:
 
 
 def _pool(out: pd.DataFrame, tested: pd.Series) -> None:
-    """Add the fixed-effect combination of each comparison both reports tested (in place)."""
+    """Add the fixed-effect combination of each comparison both reports tested (in place): with the tests' SEs
+    (``_pooled``: about the two draws' test sets), and with the SEs over test episodes where both reports give them
+    (``_pooled_episodes``: about new episodes; the Δ weighted the same way)."""
     weight_a, weight_b = 1 / out.se_a**2, 1 / out.se_b**2
     out["delta_pooled"] = ((weight_a * out.delta_a + weight_b * out.delta_b) / (weight_a + weight_b)).where(tested)
-    out["se_pooled"] = (1 / np.sqrt(weight_a + weight_b)).where(tested)
-    p = pd.Series(2 * stats.norm.sf((out.delta_pooled / out.se_pooled).abs()), index=out.index)
-    out["p_pooled_holm"] = np.nan
-    out["mde_pooled"] = np.nan
-    for _, family in out[out.delta_pooled.notna()].groupby(["table", "metric"]):
-        out.loc[family.index, "p_pooled_holm"] = holm(list(p[family.index]))
-        level = ALPHA / len(family)  # Holm's first step, as a report's own MDE
-        out.loc[family.index, "mde_pooled"] = [minimum_detectable_effect(se, level) for se in family.se_pooled]
-    resolved = out.p_pooled_holm < ALPHA
-    direction = np.where(out.delta_pooled > 0, "better", "worse")
-    out["verdict_pooled"] = np.where(out.delta_pooled.isna(), "", np.where(resolved, direction, "not resolved"))
+    for suffix, se_a, se_b in (("", out.se_a, out.se_b), ("_episodes", out.se_episodes_a, out.se_episodes_b)):
+        # Var(w_a Δ_a + w_b Δ_b) with the tests' weights w: their own SE for "", the episodes' otherwise
+        share_a = weight_a / (weight_a + weight_b)
+        se = np.sqrt((share_a * se_a) ** 2 + ((1 - share_a) * se_b) ** 2).where(tested)
+        p = pd.Series(2 * stats.norm.sf((out.delta_pooled / se).abs()), index=out.index)
+        out[f"se_pooled{suffix}"], out[f"p_pooled{suffix}_holm"], out[f"mde_pooled{suffix}"] = se, np.nan, np.nan
+        for _, family in out[se.notna()].groupby(["table", "metric"]):
+            out.loc[family.index, f"p_pooled{suffix}_holm"] = holm(list(p[family.index]))
+            level = ALPHA / len(family)  # Holm's first step, as a report's own MDE
+            out.loc[family.index, f"mde_pooled{suffix}"] = [
+                minimum_detectable_effect(v, level) for v in se[family.index]
+            ]
+        resolved = out[f"p_pooled{suffix}_holm"] < ALPHA
+        direction = np.where(out.delta_pooled > 0, "better", "worse")
+        out[f"verdict_pooled{suffix}"] = np.where(se.isna(), "", np.where(resolved, direction, "not resolved"))
 
 
 def _points(value: float) -> str:
@@ -335,14 +348,16 @@ def _rows_moved(rows: pd.DataFrame) -> list[str]:
     ]
 
 
-def _median_mdes(comparison: pd.DataFrame, pooled: bool) -> list[str]:
-    """Median MDE per table, for each report (and pooled): what each could resolve."""
-    columns = ["mde_a", "mde_b", *(["mde_pooled"] if pooled else [])]
-    medians = comparison[comparison.z_between.notna()].groupby("table")[columns].median()
-    header = ["table", "median MDE A", "median MDE B", *(["median MDE pooled"] if pooled else [])]
+def _median_mdes(comparison: pd.DataFrame, pooled: bool, episodes: bool) -> list[str]:
+    """Median MDE per table, for each report (and pooled, over episodes too where given): what each could resolve."""
+    named = {"mde_a": "median MDE A", "mde_b": "median MDE B"}
+    named |= {"mde_pooled": "median MDE pooled"} if pooled else {}
+    named |= {"mde_pooled_episodes": "pooled, over episodes"} if episodes else {}
+    medians = comparison[comparison.z_between.notna()].groupby("table")[list(named)].median()
+    header = ["table", *named.values()]
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for table, row in medians.iterrows():
-        lines.append(f"| {table} | " + " | ".join(f"{row[c]:.1f}" for c in columns) + " |")
+        lines.append(f"| {table} | " + " | ".join("–" if np.isnan(row[c]) else f"{row[c]:.1f}" for c in named) + " |")
     return [*lines, ""]
 
 
@@ -353,6 +368,7 @@ def to_markdown(
     their noise (and, given ``rows`` from :func:`compare_rows`, the rows that moved), median MDEs, then every
     comparison (with the pooled test when ``compare_reports`` pooled)."""
     pooled = "verdict_pooled" in comparison.columns
+    episodes = pooled and bool((comparison.verdict_pooled_episodes != "").any())
     lines = ["# Do two reports agree?", ""]
     for key, ident in (("A", a), ("B", b)):
         lines.append(
@@ -377,12 +393,22 @@ def to_markdown(
         resolved = comparison.verdict_pooled.isin(RESOLVED)
         lines += [
             "Pooled as two independent draws (fixed effect, inverse-variance weights; Holm within each table): "
-            f"**{int(resolved.sum())}** of {int((comparison.verdict_pooled != '').sum())} comparisons resolved.",
+            f"**{int(resolved.sum())}** of {int((comparison.verdict_pooled != '').sum())} comparisons resolved "
+            "on these draws' test sets.",
             "",
         ]
-    lines += _median_mdes(comparison, pooled)
+    if episodes:
+        resolved = comparison.verdict_pooled_episodes.isin(RESOLVED)
+        lines += [
+            "Over test episodes (the same pooled Δ, its SE from each report's bootstrap over its test episodes: the "
+            f"unit a claim about new episodes resamples): **{int(resolved.sum())}** of "
+            f"{int((comparison.verdict_pooled_episodes != '').sum())} resolved.",
+            "",
+        ]
+    lines += _median_mdes(comparison, pooled, episodes)
     header = ["table", "row", "metric", "Δ A", "A", "Δ B", "B", "agreement", "z (A − B)"]
     header += ["Δ pooled", "pooled"] if pooled else []
+    header += ["pooled, over episodes"] if episodes else []
     lines += ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for r in comparison.itertuples(index=False):
         beyond = " (beyond noise)" if r.p_between_holm < ALPHA else ""
@@ -391,6 +417,8 @@ def to_markdown(
         cells.append("–" if math.isnan(r.z_between) else f"{r.z_between:+.2f}{beyond}")
         if pooled:
             cells += [_points(r.delta_pooled), _verdict(r.verdict_pooled, r.mde_pooled) or "–"]
+        if episodes:
+            cells.append(_verdict(r.verdict_pooled_episodes, r.mde_pooled_episodes) or "–")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -21,6 +21,13 @@ What is computed, with scipy.stats (nothing hand-rolled but the weighted F1 itse
   the level Holm's first step tests at. Holm rejects whatever that Bonferroni level rejects, so a
   difference of the MDE is resolved with at least 80 % power whatever the other rows; a row that
   predicts every pair as the reference does has no variance to size it from (no MDE).
+* **SE over episodes** beside each paired test (the CSV's ``se_episodes_<metric>``) — the difference's standard
+  error when the *test episodes* are the sampling unit: a paired bootstrap over the distinct episodes the pairs
+  test, each drawn episode bringing every seed's prediction of it (2 000 resamples, seeded). The permutation test
+  swaps each (seed, episode) pair on its own, so it answers "do the rows differ on these test sets"; an episode
+  that several seeds test is one draw of the simulator's episodes, not several, and a claim about *new* episodes
+  (pooled dataset draws: ``bench compare --pool``) needs this SE. Measured on the standard reports it is 1.0–1.5
+  times the test's (docs/benchmark.md); the table's note gives the median ratio.
 
 The same machinery scores failure *detection* (a ``task: detection`` spec): a :class:`Statistic` of the
 pooled (truth, values) pairs plugs in — the weighted F1 of predicted classes by default, or a detection
@@ -227,6 +234,7 @@ class PairedTest:
     p: float  # two-sided
     pairs: int
     se: float  # the difference's standard error under no difference (its permutation distribution's SD)
+    se_episodes: float = float("nan")  # its standard error over test episodes (episode_standard_error)
 
 
 def paired_test(row: Predictions, reference: Predictions, statistic: Statistic | None = None) -> PairedTest:
@@ -238,7 +246,7 @@ def paired_test(row: Predictions, reference: Predictions, statistic: Statistic |
         return PairedTest(float("nan"), float("nan"), 0, float("nan"))
     difference = statistic(truth, ours) - statistic(truth, theirs)
     if np.array_equal(ours, theirs):
-        return PairedTest(difference, 1.0, len(truth), 0.0)
+        return PairedTest(difference, 1.0, len(truth), 0.0, 0.0)
 
     def swapped(a: np.ndarray, b: np.ndarray, **axis: int) -> Any:
         return statistic.function(truth, a, **axis) - statistic.function(truth, b, **axis)
@@ -252,7 +260,29 @@ def paired_test(row: Predictions, reference: Predictions, statistic: Statistic |
         alternative="two-sided",
         rng=np.random.default_rng(SEED),
     )
-    return PairedTest(difference, float(result.pvalue), len(truth), float(np.std(result.null_distribution, ddof=1)))
+    se, se_episodes = float(np.std(result.null_distribution, ddof=1)), episode_standard_error(row, reference, statistic)
+    return PairedTest(difference, float(result.pvalue), len(truth), se, se_episodes)
+
+
+def episode_standard_error(row: Predictions, reference: Predictions, statistic: Statistic | None = None) -> float:
+    """The SD of the paired difference row − reference over bootstrap resamples of the distinct test episodes the
+    two rows share, each drawn episode bringing all its (seed, episode) pairs as often as it is drawn (module
+    docstring); resamples on which the statistic is undefined (an AUROC without both classes) are left out. NaN
+    with fewer than two episodes."""
+    statistic = statistic or identification(row.n_classes)
+    truth, ours, theirs = row.aligned(reference)
+    shared = set(reference.keys)  # the pairs ``aligned`` keeps, in its order; a key is (seed, episode)
+    episodes = np.unique([key[1] for key in row.keys if key in shared], return_inverse=True)[1]
+    count = int(episodes.max()) + 1 if len(episodes) else 0
+    if count < 2:
+        return float("nan")
+    rng = np.random.default_rng(SEED)
+    differences = np.empty(BOOTSTRAP_RESAMPLES)
+    for k in range(BOOTSTRAP_RESAMPLES):
+        drawn = np.bincount(rng.integers(0, count, count), minlength=count)
+        pick = np.repeat(np.arange(len(truth)), drawn[episodes])
+        differences[k] = statistic(truth[pick], ours[pick]) - statistic(truth[pick], theirs[pick])
+    return float(np.nanstd(differences, ddof=1))
 
 
 def _z_sum(alpha: float, power: float) -> float:
@@ -297,6 +327,8 @@ class RowStats:
     p: float = float("nan")
     p_holm: float = float("nan")
     mde: float = float("nan")  # the smallest difference these pairs resolve (0..1; module docstring)
+    se: float = float("nan")  # the paired test's standard error (0..1)
+    se_episodes: float = float("nan")  # the difference's standard error over test episodes (0..1)
 
     @property
     def verdict(self) -> str:
@@ -327,5 +359,6 @@ def table_stats(
     family_alpha = ALPHA / max(1, sum(not np.isnan(t.p) for t in tests.values()))  # Holm's first, strictest step
     for label, test in tests.items():
         mde = minimum_detectable_effect(test.se, family_alpha)
-        out[label] = replace(out[label], delta=test.delta, p=test.p, p_holm=adjusted[label], mde=mde)
+        tested = {"delta": test.delta, "p": test.p, "p_holm": adjusted[label], "mde": mde, "se": test.se}
+        out[label] = replace(out[label], **tested, se_episodes=test.se_episodes)
     return out

@@ -140,7 +140,19 @@ def significance_note(table: Table) -> str:
         if any(not np.isnan(r.stats.mde) for r in unresolved):
             points = HEADERS.get(table.headline, table.headline)
             text += f" (MDE: the smallest difference in {points} points these pairs resolve with 80 % power)"
-    return text + ".*\n"
+    return text + "." + _episodes_sentence(tested) + "*\n"
+
+
+def _episodes_sentence(tested: list[TableRow]) -> str:
+    """How much wider the differences' SEs are when test episodes are the sampling unit (stats module docstring)."""
+    ratios = [r.stats.se_episodes / r.stats.se for r in tested if r.stats.se > 0 and r.stats.se_episodes > 0]
+    if not ratios:
+        return ""
+    spread = f"{min(ratios):.2f}–{max(ratios):.2f}×, " if len(ratios) > 1 else ""
+    return (
+        f" The tests are of these test sets; over test episodes (the unit a claim about new episodes resamples) the "
+        f"differences' standard errors are {spread}median {float(np.median(ratios)):.2f}× the tests'."
+    )
 
 
 def detection_note(table: Table, constant: dict[str, float]) -> str:
@@ -250,13 +262,15 @@ def _identification_latex(table: Table, n: int) -> list[str]:
 
 
 def _stats_csv(st: RowStats | None) -> list[object]:
-    """A row's statistics in the CSV: n, pooled value, CI, Δ, p, p (Holm), MDE (points) and verdict."""
+    """A row's statistics in the CSV: n, pooled value, CI, Δ, p, p (Holm), MDE (points), verdict and the SE over
+    test episodes (points)."""
     if st is None:
-        return [""] * 9
+        return [""] * 10
     tested = not (st.is_reference or st.verdict == "no reference")
     cells: list[object] = [st.n, f"{100 * st.value:.4f}", f"{100 * st.ci_low:.4f}", f"{100 * st.ci_high:.4f}"]
     cells += [f"{100 * st.delta:.4f}", f"{st.p:.4g}", f"{st.p_holm:.4g}"] if tested else ["", "", ""]
-    return [*cells, "" if np.isnan(st.mde) else f"{100 * st.mde:.4f}", st.verdict]
+    cells += ["" if np.isnan(st.mde) else f"{100 * st.mde:.4f}", st.verdict]
+    return [*cells, "" if np.isnan(st.se_episodes) else f"{100 * st.se_episodes:.4f}"]
 
 
 def _mean_std_csv(row: TableRow, metric: str) -> list[str]:
@@ -269,6 +283,7 @@ def _detection_csv(table: Table, writer) -> None:
     for m in table.metrics:
         columns += [f"{m}_mean", f"{m}_std", f"{m}_pooled", f"{m}_ci_low", f"{m}_ci_high"]
         columns += [f"delta_{m}_vs_reference", f"p_value_{m}", f"p_holm_{m}", f"mde_{m}", f"verdict_{m}"]
+        columns += [f"se_episodes_{m}"]
     writer.writerow(columns)
     for row in table.rows:
         cells: list[object] = [row.label, row.trained_on, row.seeds, row.stats.n if row.stats else ""]
@@ -287,7 +302,7 @@ def to_csv(table: Table) -> str:
     for metric in table.metrics:
         columns += [f"{metric}_mean", f"{metric}_std", f"paper_{metric}_mean", f"paper_{metric}_std"]
     columns += ["n", "f1_pooled", "f1_ci_low", "f1_ci_high", "delta_f1_vs_reference", "p_value", "p_holm"]
-    columns += ["mde_f1", "verdict"]
+    columns += ["mde_f1", "verdict", "se_episodes_f1"]
     writer.writerow(columns)
     for row in table.rows:
         cells: list[object] = [row.label, row.seeds]
