@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,6 +66,7 @@ class SpecDispatch:
     normal_class: str | None = None  # a detection spec's: every run it records, executed or copied, carries
     # its detection metrics (the source of a copy, e.g. the comparative spec's, did not record them)
     fit_together: int = 1  # the profile's: seeds of one variant executed as one batch (see execute)
+    on_submit: Callable[[list[RunConfig]], None] | None = None  # told each batch as it is handed to the executor
     parents: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -96,6 +97,8 @@ class SpecDispatch:
                     batch.append((run, claim, env))
                 if batch:
                     runs, envs = [r for r, _, _ in batch], [e for _, _, e in batch]
+                    if self.on_submit is not None:
+                        self.on_submit(runs)
                     submitted = time.monotonic()  # before: the inline executor runs the batch within submit
                     future = executor.submit(execute_runs, runs, envs)
                     in_flight[future] = (submitted, [(r, c) for r, c, _ in batch])

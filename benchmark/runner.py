@@ -60,9 +60,10 @@ def run_specs(
     on_run_done: Callable[[RunOutcome], None] | None = None,
     progress: SimulationProgress | None = None,
     on_planned: Callable[[list[RunConfig], Recorded], None] | None = None,
+    on_runs_started: Callable[[list[RunConfig]], None] | None = None,
 ) -> BenchResult:
     """Plan every spec, then skip, copy and execute spec by spec; ``on_planned(runs, recorded)``,
-    ``on_run_done(outcome)``.
+    ``on_runs_started(runs)`` as each batch is handed to the executor, ``on_run_done(outcome)``.
 
     Every spec is planned first (simulating a missing dataset, reported to ``progress``), so
     ``on_planned`` gets the whole reproduction's runs to do, in the order they are handed out, and a
@@ -118,6 +119,7 @@ def run_specs(
                 seeds,
                 normal,
                 profile.fit_together,
+                on_runs_started,
             )
             for outcome in dispatch.execute(pending, executor):
                 run = outcome.run

@@ -19,7 +19,15 @@ times those of another (a ResNet101 map without pooling against vision alone, po
 convolutions against an HMM): weighed equally, the standard reproduction's ETA said 1.9 minutes with 18 to
 go, and the quick demo's 18 with 4 to go. A resumed reproduction starts from what its store already records
 (:func:`recorded`: the executed runs of its variants, each taken as one average run, and the configs it
-will copy); a variant with no seed finished, here or before, is still a guess.
+will copy).
+
+**While runs are in flight** (:meth:`RunningEstimate.started`) the seconds they have run count as done, and
+a run that has taken longer than expected is expected to take at least what it has taken: for a variant none
+of whose runs has finished (FINO-Net's first seed, priced at the median variant's rate, takes eight times
+that), its other runs' rate is at least its running one's seconds so far per unit of prior, so the estimate
+grows while the run does instead of jumping when it ends. Not from a run that may be extracting its training
+features (the first on its backbone and dataset: VGG16's takes minutes, its other seeds seconds); one on
+features a finished run has extracted, or without a backbone, bounds its variant.
 """
 
 from __future__ import annotations
@@ -50,6 +58,13 @@ RunKey = tuple[str, str]
 
 def run_key(run: RunConfig) -> RunKey:
     return run.spec_name, run.config_hash
+
+
+def _training_features(run: RunConfig) -> str | None:
+    """What decides a run's training features (None: a method without a backbone extracts none)."""
+    if not run.weights:
+        return None
+    return json.dumps((run.dataset_fingerprint, run.weights, run.preprocess), sort_keys=True, default=str)
 
 
 def _extraction(run: RunConfig) -> str:
@@ -106,9 +121,10 @@ def recorded(finished: Iterable[Any], variant_hashes: Iterable[str]) -> Recorded
 class RunningEstimate:
     """The reproduction's work, done and left, re-estimated from the seconds its finished runs took.
 
-    ``done`` and :meth:`total` are in seconds of run time once a run executed here has finished (before, in
-    units of prior: nothing is done yet); a progress bar on them gives an ETA of the work left at the rate
-    seen so far (run-seconds per wall second: about the number of workers)."""
+    ``done`` (finished runs) and :meth:`done_by`, :meth:`left` and :meth:`total` (at a time ``now`` of the clock
+    :meth:`started` was given, in-flight runs counted) are in seconds of run time once a run executed here has
+    finished or started (before, in units of prior: nothing is done yet); a progress bar on them gives an ETA
+    of the work left at the rate seen so far (run-seconds per wall second: about the number of workers)."""
 
     runs: Sequence[RunConfig]
     recorded: Recorded = field(default_factory=Recorded)  # what the store held before these runs
@@ -116,6 +132,8 @@ class RunningEstimate:
     _prior: dict[RunKey, float] = field(init=False)
     _pending: dict[RunKey, RunConfig] = field(init=False)
     _by_variant: dict[str, list[float]] = field(init=False, default_factory=dict)  # [seconds, prior] finished
+    _running: dict[RunKey, tuple[float, int]] = field(init=False, default_factory=dict)  # started at, batch size
+    _extracted: set[str] = field(init=False, default_factory=set)  # training features a finished run extracted
 
     def __post_init__(self) -> None:
         self._prior = run_work(self.runs, self.recorded.hashes)
@@ -124,12 +142,21 @@ class RunningEstimate:
             recurring = sum(max(seconds - extract, 0.0) for seconds, extract in costs)
             self._by_variant[variant] = [recurring, float(len(costs))]
 
+    def started(self, runs: Sequence[RunConfig], at: float) -> None:
+        """``runs``, one batch, were handed to the executor at ``at``; each is credited its share of the batch's
+        seconds while it runs."""
+        for run in runs:
+            self._running[run_key(run)] = (at, len(runs))
+
     def finished(self, outcome: RunOutcome) -> float:
         """Count a finished run in; returns the work it adds to what is done."""
         key = run_key(outcome.run)
         self._pending.pop(key, None)
+        self._running.pop(key, None)
         if outcome.seconds is None or outcome.error is not None:  # skipped, copied or failed: no time to learn
             return 0.0
+        if (features := _training_features(outcome.run)) is not None:
+            self._extracted.add(features)
         prior = self._prior.get(key, 1.0)
         recurring = max(outcome.seconds - outcome.extract_seconds, 0.0)  # what the variant's other seeds pay again
         seen = self._by_variant.setdefault(outcome.run.variant_hash, [0.0, 0.0])
@@ -138,19 +165,38 @@ class RunningEstimate:
         self.done += outcome.seconds
         return outcome.seconds
 
-    def left(self) -> float:
+    def _elapsed(self, key: RunKey, now: float) -> float:
+        """A running run's share of its batch's seconds by ``now`` (0 for a time before it started)."""
+        at, batch = self._running[key]
+        return max(now - at, 0.0) / batch
+
+    def done_by(self, now: float = 0.0) -> float:
+        """The finished runs' seconds and the running ones' so far."""
+        return self.done + sum(self._elapsed(key, now) for key in self._running)
+
+    def left(self, now: float = 0.0) -> float:
         """The pending runs' expected work: each its prior times its variant's seconds per prior, or, for a variant
-        not seen yet, the median variant's (a few heavy variants would pull a mean over every run far up)."""
+        not seen yet, the median variant's (a few heavy variants would pull a mean over every run far up) or what
+        its runs in flight have taken so far, whichever is more (module docstring); a run in flight, what it is
+        expected to take beyond what it has taken."""
         rates = [seconds / prior for seconds, prior in self._by_variant.values() if prior]
         overall = float(np.median(rates)) if rates else 1.0
+        unseen: dict[str, float] = {}  # variant → the least rate its running runs show
+        for key in self._running.keys() & self._pending.keys():
+            run = self._pending[key]
+            features = _training_features(run)
+            if run.variant_hash not in self._by_variant and (features is None or features in self._extracted):
+                taken = self._elapsed(key, now) / self._prior[key]
+                unseen[run.variant_hash] = max(unseen.get(run.variant_hash, overall), taken)
         left = 0.0
         for key, run in self._pending.items():
             seconds, prior = self._by_variant.get(run.variant_hash, (0.0, 0.0))
-            left += self._prior[key] * (seconds / prior if prior else overall)
+            expected = self._prior[key] * (seconds / prior if prior else unseen.get(run.variant_hash, overall))
+            left += max(expected - self._elapsed(key, now), 0.0) if key in self._running else expected
         return left
 
-    def total(self) -> float:
-        return self.done + self.left()
+    def total(self, now: float = 0.0) -> float:
+        return self.done_by(now) + self.left(now)
 
 
 __all__ = ["COPY_WORK", "NOISY_LEVEL_WORK", "Recorded", "RunningEstimate", "recorded", "run_key", "run_work"]

@@ -237,10 +237,10 @@ def test_a_detection_table_prints_each_metric_with_its_ci_and_the_headline_compa
     header, reference, tested = to_csv(table).splitlines()
     assert header.startswith("variant,trained_on,seeds,n,failure_f1_mean,failure_f1_std,failure_f1_pooled")
     assert header.endswith(
-        ",auroc_ci_low,auroc_ci_high,delta_auroc_vs_reference,p_value_auroc,p_holm_auroc,mde_auroc,verdict_auroc"
+        ",delta_auroc_vs_reference,p_value_auroc,p_holm_auroc,mde_auroc,verdict_auroc,se_episodes_auroc"
     )
-    assert reference.startswith("good,7 classes,3,105,50.0000,10.0000,") and reference.endswith(",reference")
-    assert tested.endswith(f",{100 * auroc.mde:.4f},worse")
+    assert reference.startswith("good,7 classes,3,105,50.0000,10.0000,") and reference.endswith(",reference,")
+    assert tested.endswith(f",{100 * auroc.mde:.4f},worse,{100 * auroc.se_episodes:.4f}")
 
 
 def test_a_tiny_detection_spec_end_to_end(tiny_setup, tmp_path):  # noqa: F811

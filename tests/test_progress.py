@@ -171,3 +171,40 @@ def test_a_resumed_reproduction_starts_from_what_its_store_recorded():
     assert estimate.left() == pytest.approx(4 * 300 + COPY_WORK * 300)
     estimate.finished(RunOutcome(light[0], seconds=20.0))
     assert estimate.done == 20.0 and estimate.left() == pytest.approx(2 * 300 + 20 + COPY_WORK * 300)
+
+
+def test_a_run_in_flight_counts_its_seconds_and_bounds_its_unseen_variants_cost():
+    from benchmark.dispatch import RunOutcome
+    from benchmark.work import RunningEstimate
+
+    light = [_run(s, "light", noise=(0.0,)) for s in range(2)]
+    heavy = [_run(s, "heavy", noise=(0.0,), weights={}) for s in range(3)]  # no backbone: extracts no features
+    estimate = RunningEstimate([*light, *heavy])
+    estimate.started([light[0]], at=0.0)
+    estimate.finished(RunOutcome(light[0], seconds=20.0))
+    estimate.started([heavy[0]], at=20.0)
+    # 10 s in, the heavy run is below what the median variant's runs take: it is expected to take 20 s
+    assert estimate.done_by(30.0) == 30.0 and estimate.left(30.0) == pytest.approx(20 + 10 + 2 * 20)
+    # 200 s in, its variant costs at least that a run: the other two seeds are expected at 200 s each, not 20
+    assert estimate.done_by(220.0) == 220.0 and estimate.left(220.0) == pytest.approx(20 + 0 + 2 * 200)
+    assert estimate.total(220.0) == pytest.approx(estimate.done_by(220.0) + estimate.left(220.0))
+    estimate.finished(RunOutcome(heavy[0], seconds=250.0))  # once one has finished, its seconds say it
+    assert estimate.done_by(300.0) == 270.0 and estimate.left(300.0) == pytest.approx(20 + 2 * 250)
+
+
+def test_a_run_that_may_be_extracting_its_features_bounds_nothing_and_a_batch_shares_its_seconds():
+    from benchmark.dispatch import RunOutcome
+    from benchmark.work import RunningEstimate
+
+    light = [_run(s, "light", noise=(0.0,), weights={"backbone": "alexnet"}) for s in range(2)]
+    vgg = [_run(s, "vgg", noise=(0.0,)) for s in range(3)]  # the first on VGG16 features extracts them
+    estimate = RunningEstimate([*light, *vgg])
+    estimate.finished(RunOutcome(light[0], seconds=20.0))
+    estimate.started([vgg[0]], at=0.0)
+    assert estimate.left(500.0) == pytest.approx(20 + 0 + 2 * 20)  # its 500 s say nothing of its other seeds
+    estimate.started(vgg[1:], at=500.0)  # two seeds in one batch: each credited half its seconds
+    assert estimate.done_by(600.0) == pytest.approx(20 + 600 + 2 * 50)
+    estimate.finished(RunOutcome(vgg[0], seconds=600.0, extract_seconds=560.0))
+    # VGG16's features are in the store now: the batch's 50 s a run bound the variant no more than its finished
+    # seed does (40 s without extracting), and the light seed left costs its 20 s
+    assert estimate.left(600.0) == pytest.approx(20 + 0 + 0)

@@ -129,7 +129,7 @@ def test_a_plugin_only_spec_renders_its_first_variant_as_the_reference_and_says_
     (markdown,) = report.markdown
     assert "| two components |" in markdown and markdown.count("| reference |") == 1
     assert "*Paired tests against **two components** (reference: the first variant; same splits and seeds" in markdown
-    assert (tmp_path / "reports" / "tables" / "plugins_only.csv").read_text().count(",reference\n") == 1
+    assert (tmp_path / "reports" / "tables" / "plugins_only.csv").read_text().count(",reference,\n") == 1
 
 
 def test_parameters_merge_spec_then_profile_then_variant():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+import time
 from pathlib import Path
 
 import click
@@ -25,6 +27,10 @@ def run_options(func):
     return cli_options(BenchOptions)(func)
 
 
+ESTIMATE_REFRESH_S = 5.0
+"""How often the runs' bar re-estimates while runs are in flight (their seconds so far: :mod:`benchmark.work`)."""
+
+
 def _run(specs, options) -> bool:
     """Run the specs with a progress bar; print a summary; True when no run failed."""
     from benchmark.runner import run_specs
@@ -32,23 +38,42 @@ def _run(specs, options) -> bool:
 
     out = state().out
     estimate: RunningEstimate | None = None
+    lock, stopped = threading.Lock(), threading.Event()  # the estimate is read by the refresher, changed here
+
+    def refresh() -> None:
+        while not stopped.wait(ESTIMATE_REFRESH_S):
+            with lock:
+                now = time.monotonic()
+                advance.update(estimate.done_by(now), estimate.total(now))
 
     def planned(runs, recorded) -> None:  # the bar counts runs; its ETA weighs each by its cost, learnt as they finish
         nonlocal estimate
         estimate = RunningEstimate(runs, recorded)
         advance.start(estimate.total(), count=len(runs))
+        threading.Thread(target=refresh, name="runs-estimate", daemon=True).start()
+
+    def started(runs) -> None:
+        with lock:
+            estimate.started(runs, time.monotonic())
 
     def done(outcome) -> None:
-        advance(estimate.finished(outcome), total=estimate.total())
+        with lock:
+            estimate.finished(outcome)
+            now = time.monotonic()
+            advance.update(estimate.done_by(now), estimate.total(now), item=True)
 
-    with progress_bar("runs", None) as advance:
-        result = run_specs(
-            specs,
-            options,
-            on_run_done=done,
-            progress=advance.sibling("simulating episodes"),  # shown only when a profile dataset is simulated
-            on_planned=planned,
-        )
+    try:
+        with progress_bar("runs", None) as advance:
+            result = run_specs(
+                specs,
+                options,
+                on_run_done=done,
+                progress=advance.sibling("simulating episodes"),  # shown only when a profile dataset is simulated
+                on_planned=planned,
+                on_runs_started=started,
+            )
+    finally:
+        stopped.set()
     out.print(
         f"{result.planned} runs planned, {result.skipped} already recorded, {result.copied} copied from other specs, "
         f"{result.executed} executed, "
