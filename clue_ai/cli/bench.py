@@ -62,8 +62,8 @@ def _run(specs, options) -> bool:
             now = time.monotonic()
             advance.update(estimate.done_by(now), estimate.total(now), item=True)
 
-    try:
-        with progress_bar("runs", None) as advance:
+    with progress_bar("runs", None) as advance:
+        try:
             result = run_specs(
                 specs,
                 options,
@@ -72,8 +72,8 @@ def _run(specs, options) -> bool:
                 on_planned=planned,
                 on_runs_started=started,
             )
-    finally:
-        stopped.set()
+        finally:
+            stopped.set()  # before the bar closes
     out.print(
         f"{result.planned} runs planned, {result.skipped} already recorded, {result.copied} copied from other specs, "
         f"{result.executed} executed, "
