@@ -166,7 +166,10 @@ class RunningEstimate:
         return outcome.seconds
 
     def _elapsed(self, key: RunKey, now: float) -> float:
-        """A running run's share of its batch's seconds by ``now`` (0 for a time before it started)."""
+        """A running run's share of its batch's seconds by ``now`` (0 for a time before it started, and before any
+        run's seconds are known: until then the work is counted in units of prior, not in seconds)."""
+        if not self._by_variant:
+            return 0.0
         at, batch = self._running[key]
         return max(now - at, 0.0) / batch
 

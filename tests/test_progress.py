@@ -181,6 +181,7 @@ def test_a_run_in_flight_counts_its_seconds_and_bounds_its_unseen_variants_cost(
     heavy = [_run(s, "heavy", noise=(0.0,), weights={}) for s in range(3)]  # no backbone: extracts no features
     estimate = RunningEstimate([*light, *heavy])
     estimate.started([light[0]], at=0.0)
+    assert estimate.done_by(10.0) == 0.0 and estimate.left(10.0) == 5.0  # no seconds known yet: units of prior
     estimate.finished(RunOutcome(light[0], seconds=20.0))
     estimate.started([heavy[0]], at=20.0)
     # 10 s in, the heavy run is below what the median variant's runs take: it is expected to take 20 s
