@@ -209,3 +209,47 @@ def test_a_run_that_may_be_extracting_its_features_bounds_nothing_and_a_batch_sh
     # VGG16's features are in the store now: the batch's 50 s a run bound the variant no more than its finished
     # seed does (40 s without extracting), and the light seed left costs its 20 s
     assert estimate.left(600.0) == pytest.approx(20 + 0 + 0)
+
+
+def test_the_runs_bar_re_estimates_while_a_run_is_in_flight_and_stops_with_the_runs(monkeypatch):
+    import threading
+    import time
+
+    import click
+
+    from benchmark import runner
+    from benchmark.dispatch import RunOutcome
+    from benchmark.work import Recorded
+    from clue_ai.cli import bench, common
+
+    first, second = _run(0, "a", noise=(0.0,)), _run(0, "b", noise=(0.0,), weights={})
+    updates: list[tuple[float, bool]] = []
+    update = common.Ticker.update
+
+    def recording(self, done: float, total: float, item: bool = False) -> None:
+        updates.append((done, item))
+        update(self, done, total, item)
+
+    monkeypatch.setattr(common.Ticker, "update", recording)
+    monkeypatch.setattr(bench, "ESTIMATE_REFRESH_S", 0.01)
+    flight = []
+
+    def run_specs(specs, options, on_run_done, progress, on_planned, on_runs_started):
+        on_planned([first, second], Recorded())
+        on_runs_started([first])
+        on_run_done(RunOutcome(first, seconds=1.0))
+        started = time.monotonic()
+        on_runs_started([second])
+        time.sleep(0.3)  # the second run in flight: the refresher credits its seconds so far
+        flight.append(time.monotonic() - started)
+        on_run_done(RunOutcome(second, seconds=flight[0]))
+        return runner.BenchResult(planned=2, executed=2)
+
+    monkeypatch.setattr(runner, "run_specs", run_specs)
+    with click.Context(click.Command("bench")):
+        assert bench._run([], None)
+    in_flight = [done for done, item in updates if not item and done > 1.0]
+    assert in_flight and max(in_flight) <= 1.0 + flight[0]  # between the runs' ends: 1 s and the second's so far
+    assert [item for _, item in updates].count(True) == 2
+    time.sleep(0.05)
+    assert not any(thread.name == "runs-estimate" for thread in threading.enumerate())  # stopped with the runs
