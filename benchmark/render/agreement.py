@@ -227,7 +227,7 @@ def compare_rows(a: Path, b: Path) -> pd.DataFrame:
     The rows' own values say which row moved. They do not say whether two draws may be pooled: a draw's rows share
     its test episodes, so a harder draw lowers every row together, and the Δs are what cancel that. The SEs come
     from bootstrap CIs over each row's pooled predictions, in which an episode tested by several seeds counts
-    several times, so this check, unlike the Δs' (whose SEs were measured against the seeds'), is liberal.
+    several times, so this check is liberal (over episodes, rows' SEs measured 1.3–1.5× as wide: docs/benchmark.md).
     """
     out = _side_by_side(a, b, row_values, _ROW_COLUMNS)
     out = out.dropna(subset=["value_a", "value_b"])
