@@ -40,11 +40,14 @@ def _run(specs, options) -> bool:
     estimate: RunningEstimate | None = None
     lock, stopped = threading.Lock(), threading.Event()  # the estimate is read by the refresher, changed here
 
+    def show(item: bool = False) -> None:  # under the lock
+        now = time.monotonic()
+        advance.update(estimate.done_by(now), estimate.total(now), item)
+
     def refresh() -> None:
         while not stopped.wait(ESTIMATE_REFRESH_S):
             with lock:
-                now = time.monotonic()
-                advance.update(estimate.done_by(now), estimate.total(now))
+                show()
 
     def planned(runs, recorded) -> None:  # the bar counts runs; its ETA weighs each by its cost, learnt as they finish
         nonlocal estimate
@@ -59,8 +62,7 @@ def _run(specs, options) -> bool:
     def done(outcome) -> None:
         with lock:
             estimate.finished(outcome)
-            now = time.monotonic()
-            advance.update(estimate.done_by(now), estimate.total(now), item=True)
+            show(item=True)
 
     with progress_bar("runs", None) as advance:
         try:

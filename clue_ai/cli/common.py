@@ -153,25 +153,18 @@ class Ticker:
     def __call__(self, n: float = 1, total: float | None = None) -> None:
         """``n`` more of the work done (with a ``count``: one more item, of cost ``n``); ``total``: the work's
         size re-estimated (a reproduction learns its runs' costs as they finish)."""
-        self._count_item()
-        self.bar.update(self.task, advance=n, **({} if total is None else {"total": total}))
-        if not self.bar.console.is_terminal and not self.bar.console.quiet:
-            self._log_line()
+        self.update(self.bar.tasks[self.task].completed + n, total, item=True)
 
-    def update(self, done: float, total: float, item: bool = False) -> None:
-        """The work done and its size, both re-estimated (a reproduction's runs in flight count their seconds so
-        far); ``item``: one more item finished with it."""
-        if item:
-            self._count_item()
-        self.bar.update(self.task, completed=done, total=total)
-        if not self.bar.console.is_terminal and not self.bar.console.quiet:
-            self._log_line()
-
-    def _count_item(self) -> None:
+    def update(self, done: float, total: float | None, item: bool = False) -> None:
+        """The work done and its size (None: as it was), both re-estimated (a reproduction's runs in flight count
+        their seconds so far); ``item``: one more item finished with it."""
         fields = self.bar.tasks[self.task].fields
-        if "items" in fields:
-            done, count = fields["items"]
-            self.bar.update(self.task, items=(done + 1, count))
+        if item and "items" in fields:
+            finished, count = fields["items"]
+            self.bar.update(self.task, items=(finished + 1, count))
+        self.bar.update(self.task, completed=done, **({} if total is None else {"total": total}))
+        if not self.bar.console.is_terminal and not self.bar.console.quiet:
+            self._log_line()
 
     def start(self, total: float, done: float = 0, count: int | None = None) -> None:
         """The work's size is known and it begins now, ``done`` of it already there (a resumed simulation).
