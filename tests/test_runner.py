@@ -17,7 +17,7 @@ from click.testing import CliRunner
 from mlflow.tracking import MlflowClient
 
 from benchmark.plan import plan
-from benchmark.render.agreement import report_identity
+from benchmark.render.readback import report_identity
 from benchmark.runner import run_specs
 from benchmark.settings import BenchOptions
 from benchmark.spec import load_spec, suite_specs

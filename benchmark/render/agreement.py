@@ -1,10 +1,10 @@
 """Do two reports agree? Every paired verdict of one report beside the same comparison's in another.
 
 A difference resolved on one machine kind or one dataset draw, and not on another, is a result for that draw,
-not yet a finding (docs/benchmark.md). This reads only what ``bench render`` wrote into each report folder (its
-``tables/*.csv`` and ``report.json``, or the index's header for reports older than it), never MLflow, so reports
-from different machines, stores and commits can be set side by side: the committed AMX ``reports/standard/``
-against an AVX2 run, a second dataset draw against the first.
+not yet a finding (docs/benchmark.md). This reads only what ``bench render`` wrote into each report folder
+(:mod:`benchmark.render.readback`), never MLflow, so reports from different machines, stores and commits can be
+set side by side: the committed AMX ``reports/standard/`` against an AVX2 run, a second dataset draw against the
+first.
 
 Each comparison (table, row, metric) gets one of :data:`AGREEMENTS`: ``replicated`` (resolved the same way in
 both), ``contradicted`` (resolved in opposite directions), ``A only`` / ``B only`` (resolved in one report, not in
@@ -20,165 +20,40 @@ dataset seed simulated on two machines) share their splits' episodes, which make
 A table's Δs share its reference row, so :func:`compare_rows` also sets the rows' own values side by side: which
 row moved between the reports.
 
-``pool=True`` combines the two reports' tests of each comparison as two independent measurements (fixed-effect,
-inverse-variance weights, normal approximation): pooled Δ, SE, p Holm-corrected within each table's metric as
-the reports' were, MDE and verdict. Only for *independent* draws (different dataset seeds): one dataset twice,
-or one episode plan (simulator, seed, counts in ``report.json``) on two machines, is refused.
+``pool=True`` combines the two reports' tests of each comparison as two independent measurements
+(:func:`benchmark.render.pooling.pool_tests`, which pools any number of draws: ``bench pool``): pooled Δ, SE, p
+Holm-corrected within each table's metric as the reports' were, MDE and verdict. Only for *independent* draws
+(different dataset seeds): one dataset twice, or one episode plan (simulator, seed, counts in ``report.json``) on
+two machines, is refused.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import re
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from scipy import stats
 
-from benchmark.render.stats import ALPHA, holm, minimum_detectable_effect, standard_error_of
-from clue_ai.errors import ConfigError
+from benchmark.render.pooling import pool_tests
+from benchmark.render.readback import (
+    COMPARISON_COLUMNS,
+    RESOLVED,
+    ROW_COLUMNS,
+    TESTED,
+    ReportIdentity,
+    refuse_one_dataset,
+    report_identity,
+    row_values,
+    side_by_side,
+    verdicts,
+)
+from benchmark.render.stats import ALPHA, holm
 
-RESOLVED = {"better", "worse"}
-TESTED = RESOLVED | {"not resolved"}  # RowStats.verdict's values for a row compared with its reference
-_COLUMNS = ["variant", "metric", "delta", "mde", "se", "se_episodes", "verdict"]  # one table's comparisons (verdicts)
 AGREEMENTS = ("replicated", "contradicted", "A only", "B only", "neither", "not comparable")
 _SAME_COMPARISON = ["variant", "metric", "delta_a", "verdict_a", "delta_b", "verdict_b"]
 ROWS_NAMED = 3  # the rows that moved most, named on the page
-_ROW_COLUMNS = ["variant", "metric", "value", "se", "reference"]  # one table's rows' own values (row_values)
-_DELTA = re.compile(r"^delta_(?P<metric>.+)_vs_reference$")
-_HEADER = {
-    "profile": re.compile(r"profile `([^`]+)`"),
-    "commit": re.compile(r"commit `([^`]+)`"),
-    "device": re.compile(r"device (.+?)\.(?:\s|$)"),
-    "fingerprints": re.compile(r"dataset fingerprint\(s\): (.+)$", re.MULTILINE),
-}
-
-
-@dataclass(frozen=True)
-class ReportIdentity:
-    """What a report says it came from, so a comparison says which runs it set side by side: its ``report.json``
-    where render wrote one, else its index's header (reports rendered before report.json existed)."""
-
-    folder: Path
-    profile: str
-    commit: str
-    device: str
-    fingerprints: str
-    plans: frozenset[str] = frozenset()  # the simulated datasets' episode plans (generator, seed, counts), if known
-
-
-def report_identity(folder: Path) -> ReportIdentity:
-    summary = folder / "report.json"
-    if summary.is_file():
-        return _from_summary(folder, summary)
-    index = folder / "README.md"
-    text = index.read_text(encoding="utf-8") if index.is_file() else ""
-    found = {key: (m.group(1).strip() if (m := pattern.search(text)) else "?") for key, pattern in _HEADER.items()}
-    return ReportIdentity(folder=folder, **found)
-
-
-def _from_summary(folder: Path, summary: Path) -> ReportIdentity:
-    try:
-        data = json.loads(summary.read_text(encoding="utf-8"))
-        plans = {
-            json.dumps({key: d["provenance"].get(key) for key in ("generator", "seed", "counts")}, sort_keys=True)
-            for d in data["datasets"]
-            if d.get("provenance")
-        }
-        return ReportIdentity(
-            folder=folder,
-            profile=str(data["profile"]),
-            commit=str(data["commit"])[:12],
-            device=", ".join(data["devices"]) or "?",
-            fingerprints=", ".join(f"`{f}`" for f in data["fingerprints"]) or "none",
-            plans=frozenset(plans),
-        )
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, AttributeError) as error:
-        problem = f"{type(error).__name__}: {error}"
-        raise ConfigError(f"{summary}: not a report.json that bench render wrote ({problem})") from None
-
-
-def _tables(folder: Path) -> dict[str, Path]:
-    if not folder.is_dir():
-        raise ConfigError(f"{folder}: not a report folder (bench render writes one)")
-    tables = {path.stem: path for path in sorted((folder / "tables").glob("*.csv"))}
-    if not tables:
-        raise ConfigError(f"{folder / 'tables'}: no table CSVs; is {folder} a folder that bench render wrote?")
-    return tables
-
-
-def verdicts(path: Path) -> pd.DataFrame:
-    """One table CSV's paired comparisons: variant, metric, delta, mde, se (points) and verdict, one row each."""
-    table, metrics = _read_table(path)
-    rows = []
-    for metric in metrics:
-        verdict, p = (_column(table, name, metric) for name in ("verdict", "p_value"))
-        missing = [c for c in (verdict, p, f"mde_{metric}") if c not in table.columns]
-        if missing:
-            raise ConfigError(f"{path}: column(s) {missing} missing beside delta_{metric}_vs_reference")
-        family_alpha = ALPHA / max(1, int((table[p] != "").sum()))  # the level the table sized its MDEs at
-        for _, row in table.iterrows():
-            mde = _number(row[f"mde_{metric}"], path, metric)
-            rows.append(
-                {
-                    "variant": row["variant"],
-                    "metric": metric,
-                    "delta": _number(row[f"delta_{metric}_vs_reference"], path, metric),
-                    "mde": mde,
-                    "se": standard_error_of(mde, family_alpha),
-                    # rendered before the SE over episodes existed: none
-                    "se_episodes": _number(row.get(f"se_episodes_{metric}", ""), path, metric),
-                    "verdict": str(row[verdict]) or "not tested",
-                }
-            )
-    return pd.DataFrame(rows, columns=_COLUMNS)
-
-
-def _read_table(path: Path) -> tuple[pd.DataFrame, list[str]]:
-    """A table CSV and its tested metrics (those with a ``delta_<metric>_vs_reference`` column)."""
-    try:
-        table = pd.read_csv(path, dtype={"variant": str}, keep_default_na=False)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
-        raise ConfigError(f"{path}: not a readable table CSV ({error})") from None
-    metrics = [m.group("metric") for column in table.columns if (m := _DELTA.match(column))]
-    if "variant" not in table.columns or not metrics:
-        raise ConfigError(f"{path}: no 'variant' and 'delta_<metric>_vs_reference' columns; not a bench table")
-    return table, metrics
-
-
-def row_values(path: Path) -> pd.DataFrame:
-    """One table CSV's rows' own pooled values: variant, metric, value and se (points; the SE read from the row's
-    95 % bootstrap CI as ``(high - low) / (2 z_0.975)``), and whether the row is its table's reference."""
-    table, metrics = _read_table(path)
-    z = stats.norm.ppf(1 - ALPHA / 2)
-    rows = []
-    for metric in metrics:
-        columns = [f"{metric}_pooled", f"{metric}_ci_low", f"{metric}_ci_high"]
-        if missing := [c for c in columns if c not in table.columns]:
-            raise ConfigError(f"{path}: column(s) {missing} missing beside delta_{metric}_vs_reference")
-        for _, row in table.iterrows():
-            value, low, high = (_number(row[c], path, metric) for c in columns)
-            se, reference = (high - low) / (2 * z), row.get(_column(table, "verdict", metric)) == "reference"
-            rows.append({"variant": row["variant"], "metric": metric, "value": value, "se": se, "reference": reference})
-    return pd.DataFrame(rows, columns=_ROW_COLUMNS)
-
-
-def _column(table: pd.DataFrame, name: str, metric: str) -> str:
-    """A per-metric column (``verdict_auroc``) where the table has several metrics, else the plain one."""
-    return f"{name}_{metric}" if f"{name}_{metric}" in table.columns else name
-
-
-def _number(cell: object, path: Path, metric: str) -> float:
-    if cell == "":
-        return math.nan
-    try:
-        return float(cell)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{path}: {metric} value {cell!r} is not a number") from None
 
 
 def agreement(verdict_a: str, delta_a: float, verdict_b: str, delta_b: float) -> str:
@@ -203,8 +78,8 @@ def compare_reports(a: Path, b: Path, pool: bool = False) -> pd.DataFrame:
     ``time_elapsed`` re-tabulates ``feature_extraction``'s) is kept once, under the first table by name.
     """
     if pool:
-        _refuse_one_dataset(report_identity(a), report_identity(b))
-    out = _side_by_side(a, b, verdicts, _COLUMNS)
+        refuse_one_dataset([report_identity(a), report_identity(b)])
+    out = side_by_side([a, b], verdicts, COMPARISON_COLUMNS)
     out[["verdict_a", "verdict_b"]] = out[["verdict_a", "verdict_b"]].fillna("absent")
     out = out[(out.verdict_a != "reference") & (out.verdict_b != "reference")]
     # a table built from another's runs (time_elapsed from feature_extraction's) repeats its comparisons: once each
@@ -214,7 +89,7 @@ def compare_reports(a: Path, b: Path, pool: bool = False) -> pd.DataFrame:
     out["z_between"] = ((out.delta_a - out.delta_b) / np.hypot(out.se_a, out.se_b)).where(tested)
     out["p_between_holm"] = holm(list(2 * stats.norm.sf(out.z_between.abs())))
     if pool:
-        _pool(out, tested)
+        pool_tests(out, ["a", "b"])
     return out
 
 
@@ -229,77 +104,13 @@ def compare_rows(a: Path, b: Path) -> pd.DataFrame:
     from bootstrap CIs over each row's pooled predictions, in which an episode tested by several seeds counts
     several times, so this check is liberal (over episodes, rows' SEs measured 1.3–1.5× as wide: docs/benchmark.md).
     """
-    out = _side_by_side(a, b, row_values, _ROW_COLUMNS)
+    out = side_by_side([a, b], row_values, ROW_COLUMNS)
     out = out.dropna(subset=["value_a", "value_b"])
     # one row's runs in several tables (the full model is the reference of four), under any label: once, the first
     out = out.drop_duplicates(subset=["metric", "value_a", "se_a", "value_b", "se_b"]).reset_index(drop=True)
     out["z"] = (out.value_a - out.value_b) / np.hypot(out.se_a, out.se_b)
     out["p_holm"] = holm(list(2 * stats.norm.sf(out.z.abs())))
     return out
-
-
-def _side_by_side(a: Path, b: Path, read: Callable[[Path], pd.DataFrame], columns: list[str]) -> pd.DataFrame:
-    """``read`` of every table either report holds, merged on (variant, metric) with ``_a``/``_b`` suffixes; a
-    table or row one report lacks is NaN on its side."""
-    tables_a, tables_b = _tables(a), _tables(b)
-    absent = pd.DataFrame(columns=columns)
-    frames = []
-    for name in sorted(set(tables_a) | set(tables_b)):
-        merged = pd.merge(
-            read(tables_a[name]) if name in tables_a else absent,
-            read(tables_b[name]) if name in tables_b else absent,
-            on=["variant", "metric"],
-            how="outer",
-            suffixes=("_a", "_b"),
-            sort=False,
-        )
-        merged.insert(0, "table", name)
-        frames.append(merged)
-    out = pd.concat(frames, ignore_index=True)
-    numbers = [
-        f"{column}_{side}"
-        for column in columns
-        if column not in ("variant", "metric", "verdict", "reference")
-        for side in "ab"
-    ]
-    out[numbers] = out[numbers].astype(float)  # a table one report lacks leaves object columns
-    return out
-
-
-def _refuse_one_dataset(a: ReportIdentity, b: ReportIdentity) -> None:
-    if a.fingerprints != "?" and a.fingerprints == b.fingerprints:
-        raise ConfigError(
-            f"{a.folder} and {b.folder} come from one dataset ({a.fingerprints}): pooling their tests would count "
-            "its episodes twice; pool reports of independent draws (different dataset seeds)"
-        )
-    if shared := a.plans & b.plans:
-        raise ConfigError(
-            f"{a.folder} and {b.folder} were simulated from one episode plan ({sorted(shared)[0]}): the same scenes "
-            "and splits on two machines are not independent draws; pool reports of different dataset seeds"
-        )
-
-
-def _pool(out: pd.DataFrame, tested: pd.Series) -> None:
-    """Add the fixed-effect combination of each comparison both reports tested (in place): with the tests' SEs
-    (``_pooled``: about the two draws' test sets), and with the SEs over test episodes where both reports give them
-    (``_pooled_episodes``: about new episodes; the Δ weighted the same way)."""
-    weight_a, weight_b = 1 / out.se_a**2, 1 / out.se_b**2
-    out["delta_pooled"] = ((weight_a * out.delta_a + weight_b * out.delta_b) / (weight_a + weight_b)).where(tested)
-    for suffix, se_a, se_b in (("", out.se_a, out.se_b), ("_episodes", out.se_episodes_a, out.se_episodes_b)):
-        # Var(w_a Δ_a + w_b Δ_b) with the tests' weights w: their own SE for "", the episodes' otherwise
-        share_a = weight_a / (weight_a + weight_b)
-        se = np.sqrt((share_a * se_a) ** 2 + ((1 - share_a) * se_b) ** 2).where(tested)
-        p = pd.Series(2 * stats.norm.sf((out.delta_pooled / se).abs()), index=out.index)
-        out[f"se_pooled{suffix}"], out[f"p_pooled{suffix}_holm"], out[f"mde_pooled{suffix}"] = se, np.nan, np.nan
-        for _, family in out[se.notna()].groupby(["table", "metric"]):
-            out.loc[family.index, f"p_pooled{suffix}_holm"] = holm(list(p[family.index]))
-            level = ALPHA / len(family)  # Holm's first step, as a report's own MDE
-            out.loc[family.index, f"mde_pooled{suffix}"] = [
-                minimum_detectable_effect(v, level) for v in se[family.index]
-            ]
-        resolved = out[f"p_pooled{suffix}_holm"] < ALPHA
-        direction = np.where(out.delta_pooled > 0, "better", "worse")
-        out[f"verdict_pooled{suffix}"] = np.where(se.isna(), "", np.where(resolved, direction, "not resolved"))
 
 
 def _points(value: float) -> str:

@@ -179,6 +179,28 @@ def compare(report_a: Path, report_b: Path, out: Path | None, pool: bool) -> Non
     state().out.print(f"comparison: {out}" if out is not None else text, markup=False)
 
 
+@bench_group.command("pool")
+@click.argument("reports", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Markdown file to write (and a CSV beside it with the same name); default: print the Markdown.",
+)
+def pool(reports: tuple[Path, ...], out: Path | None) -> None:
+    """Pool the paired tests of two or more rendered reports of independent dataset draws (different dataset
+    seeds): each comparison's pooled Δ, MDE and verdict, on the draws' test sets and over their test episodes,
+    and whether the draws measure one difference (Cochran's Q).
+
+    Reads the report folders only (their tables/*.csv and report.json); a comparison is pooled over the draws that
+    tested it, at least two.
+    """
+    from benchmark.render.pooling import write_pooled
+
+    text = write_pooled(list(reports), out)
+    state().out.print(f"pooled: {out}" if out is not None else text, markup=False)
+
+
 def _render(specs, options, out: Path) -> Path:
     from benchmark.datasets import unconfigured
     from benchmark.render.report import render_reproduction
