@@ -21,6 +21,17 @@ def detection_key(metric: str) -> str:
     return f"detection_{metric}"
 
 
+def run_seconds(run) -> float:
+    """A run's whole duration from its MLflow start and end times."""
+    return (run.info.end_time - run.info.start_time) / 1000.0
+
+
+def recurring_seconds(seconds: float, extract_seconds: float) -> float:
+    """What a variant's other seeds pay again of one run's seconds: all but the training features it extracted
+    (the first seed on a backbone extracts them, the others read them from the feature store)."""
+    return max(seconds - extract_seconds, 0.0)
+
+
 def prediction_rows(predictions_csv: bytes, noise_p: float | None = None) -> Iterator[dict[str, str]]:
     """The rows of a run's ``predictions.csv`` (every noise level, or those at ``noise_p``)."""
     for row in csv.DictReader(io.StringIO(predictions_csv.decode())):

@@ -8,7 +8,12 @@ level pays for its whole test set, a later seed only for the episodes no earlier
 ``(1 - test_size)^k`` of them after ``k`` seeds, the splits being independent draws — and another variant on
 the same backbone, seed and split nothing. A method without a backbone (no resolved weights) reads its noisy
 frames at the cost of clean ones. A run a later spec plans again (the same config hash) is copied from the
-first, not trained: :data:`COPY_WORK`.
+first, not trained: :data:`COPY_WORK`. **Where the last report priced a variant** (``bench render`` writes each
+variant's median recurring run seconds into ``report.json``, :func:`benchmark.render.report.recorded_cost`, and
+``reproduce`` reads the one it will overwrite when it is of the same profile: :func:`reported_costs`), its runs
+cost that price over the median planned variant's instead, so that FINO-Net's first seed is expected to take
+several typical runs before it has started, not one. The report may come from another machine kind or dataset
+draw: the ratios carry over better than the seconds, and finished runs replace them either way.
 
 **As runs finish** (:class:`RunningEstimate`) the work is counted in seconds of run time: a run executed here
 adds the seconds it took, and every pending run is re-estimated as its prior times the seconds per unit of
@@ -33,15 +38,17 @@ features a finished run has extracted, or without a backbone, bounds its variant
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from benchmark.dispatch import RunOutcome
-from benchmark.perf.job import run_seconds
 from benchmark.plan import RunConfig
+from benchmark.records import recurring_seconds, run_seconds
 
 NOISY_LEVEL_WORK = 1.5
 """A whole test set's noisy features at one level, in average runs. From issue 23's account of the quick
@@ -49,11 +56,17 @@ demo on a CPU without bf16 units: its last 14 runs, with the noise sweep's 24 no
 levels, each then extracted per seed), took about 10 of its 23 minutes, the 74 runs before them 13: the
 noisy sets came to about 0.27 min each, an average run to 0.18."""
 
+logger = logging.getLogger(__name__)
+
 COPY_WORK = 1 / 64
 """A run copied from another spec's record (its metrics and artifacts, no training), in average runs."""
 
 RunKey = tuple[str, str]
 """A planned run: its spec and config hash (two specs may plan one config: the second copies it)."""
+
+
+VariantKey = tuple[str, str]
+"""A variant as reports name it: its spec and label (its hash changes with the code, the dataset, the weights)."""
 
 
 def run_key(run: RunConfig) -> RunKey:
@@ -73,9 +86,18 @@ def _extraction(run: RunConfig) -> str:
     return json.dumps(fields, sort_keys=True, default=str)
 
 
-def run_work(runs: Sequence[RunConfig], finished: frozenset[str] = frozenset()) -> dict[RunKey, float]:
+def run_work(
+    runs: Sequence[RunConfig],
+    finished: frozenset[str] = frozenset(),
+    reported: Mapping[VariantKey, float] | None = None,
+) -> dict[RunKey, float]:
     """Each run's prior work (see the module doc), for runs that execute in the order given; a run whose config
-    is ``finished`` in the store already (in another spec) is copied."""
+    is ``finished`` in the store already (in another spec) is copied. A run whose variant the last report priced
+    (``reported``: seconds by (spec, variant label), :func:`reported_costs`) costs that over the median of the
+    planned variants' prices: its price in typical runs, the same unit as an unpriced run's."""
+    reported = reported or {}
+    priced = {key: reported[key] for run in runs if reported.get(key := (run.spec_name, run.variant), 0.0) > 0}
+    typical = float(np.median(list(priced.values()))) if priced else 1.0
     seeds_seen: dict[tuple[str, float], set[int]] = {}
     planned: set[str] = set(finished)
     work: dict[RunKey, float] = {}
@@ -92,8 +114,27 @@ def run_work(runs: Sequence[RunConfig], finished: frozenset[str] = frozenset()) 
             if run.seed not in seeds:
                 cost += NOISY_LEVEL_WORK * (1.0 - tested) ** len(seeds)
                 seeds.add(run.seed)
-        work[run_key(run)] = cost
+        price = priced.get((run.spec_name, run.variant))
+        work[run_key(run)] = cost if price is None else price / typical
     return work
+
+
+def reported_costs(summary: Path, profile: str) -> dict[VariantKey, float]:
+    """The seconds each variant's runs took in the report last rendered at ``summary`` (its ``report.json``'s
+    ``run_seconds``, by (spec, variant label)), when it is of ``profile``; empty when there is none, it is of
+    another profile, or it was rendered before reports priced their variants. An unreadable one is named in a
+    warning and ignored: a progress estimate is not worth failing a reproduction for."""
+    if not summary.is_file():
+        return {}
+    try:
+        data = json.loads(summary.read_text(encoding="utf-8"))
+        if data.get("profile") != profile:
+            return {}
+        by_spec = data.get("run_seconds", {})
+        return {(spec, label): float(seconds) for spec, rows in by_spec.items() for label, seconds in rows.items()}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError, TypeError, ValueError) as error:
+        logger.warning("%s: not read for the progress estimate (%s: %s)", summary, type(error).__name__, error)
+        return {}
 
 
 @dataclass(frozen=True)
@@ -128,6 +169,7 @@ class RunningEstimate:
 
     runs: Sequence[RunConfig]
     recorded: Recorded = field(default_factory=Recorded)  # what the store held before these runs
+    reported: Mapping[VariantKey, float] = field(default_factory=dict)  # the last report's prices (reported_costs)
     done: float = 0.0
     _prior: dict[RunKey, float] = field(init=False)
     _pending: dict[RunKey, RunConfig] = field(init=False)
@@ -136,10 +178,10 @@ class RunningEstimate:
     _extracted: set[str] = field(init=False, default_factory=set)  # training features a finished run extracted
 
     def __post_init__(self) -> None:
-        self._prior = run_work(self.runs, self.recorded.hashes)
+        self._prior = run_work(self.runs, self.recorded.hashes, self.reported)
         self._pending = {run_key(run): run for run in self.runs}
         for variant, costs in self.recorded.costs.items():
-            recurring = sum(max(seconds - extract, 0.0) for seconds, extract in costs)
+            recurring = sum(recurring_seconds(seconds, extract) for seconds, extract in costs)
             self._by_variant[variant] = [recurring, float(len(costs))]
 
     def started(self, runs: Sequence[RunConfig], at: float) -> None:
@@ -158,7 +200,7 @@ class RunningEstimate:
         if (features := _training_features(outcome.run)) is not None:
             self._extracted.add(features)
         prior = self._prior.get(key, 1.0)
-        recurring = max(outcome.seconds - outcome.extract_seconds, 0.0)  # what the variant's other seeds pay again
+        recurring = recurring_seconds(outcome.seconds, outcome.extract_seconds)
         seen = self._by_variant.setdefault(outcome.run.variant_hash, [0.0, 0.0])
         seen[0] += recurring
         seen[1] += prior
@@ -202,4 +244,13 @@ class RunningEstimate:
         return self.done_by(now) + self.left(now)
 
 
-__all__ = ["COPY_WORK", "NOISY_LEVEL_WORK", "Recorded", "RunningEstimate", "recorded", "run_key", "run_work"]
+__all__ = [
+    "COPY_WORK",
+    "NOISY_LEVEL_WORK",
+    "Recorded",
+    "RunningEstimate",
+    "recorded",
+    "reported_costs",
+    "run_key",
+    "run_work",
+]

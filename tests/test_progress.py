@@ -253,3 +253,39 @@ def test_the_runs_bar_re_estimates_while_a_run_is_in_flight_and_stops_with_the_r
     assert [item for _, item in updates].count(True) == 2
     time.sleep(0.05)
     assert not any(thread.name == "runs-estimate" for thread in threading.enumerate())  # stopped with the runs
+
+
+def test_the_last_reports_prices_make_an_unseen_heavy_variant_cost_what_it_did_there(tmp_path):
+    """Before any of its runs has started, a variant the last report priced at eight typical runs costs eight."""
+    import json
+
+    from benchmark.dispatch import RunOutcome
+    from benchmark.work import RunningEstimate, reported_costs, run_key, run_work
+
+    light, medium, heavy = ([_run(s, v, noise=(0.0,)) for s in range(2)] for v in ("light", "medium", "heavy"))
+    new = _run(0, "new since", noise=(0.0,))  # a variant the report does not price: a typical run
+    summary = tmp_path / "report.json"
+    prices = {"noise": {"light": 10.0, "medium": 20.0, "heavy": 160.0, "gone": 1.0}}
+    summary.write_text(json.dumps({"profile": "quick", "run_seconds": prices}))
+    reported = reported_costs(summary, "quick")
+    assert reported[("noise", "heavy")] == 160.0 and reported_costs(summary, "standard") == {}  # another profile
+    work = run_work([*light, *medium, *heavy, new], reported=reported)
+    assert [work[run_key(r)] for r in (light[0], medium[1], heavy[0], new)] == [0.5, 1.0, 8.0, 1.0]
+    estimate = RunningEstimate([*light, *medium, *heavy, new], reported=reported)
+    estimate.finished(RunOutcome(light[0], seconds=12.0))
+    estimate.finished(RunOutcome(medium[0], seconds=24.0))
+    # 24 s per typical run, learnt from the two finished variants: the heavy one's seeds 8 × 24 each, not 24
+    assert estimate.left() == pytest.approx(12 + 24 + 2 * 8 * 24 + 24)
+    assert estimate.left() > RunningEstimate([*light, *medium, *heavy, new]).left() + 5 * 24  # unpriced: too little
+
+
+def test_a_report_json_that_cannot_be_read_is_named_and_prices_nothing(tmp_path, caplog):
+    from benchmark.work import reported_costs
+
+    assert reported_costs(tmp_path / "absent.json", "quick") == {}
+    summary = tmp_path / "report.json"
+    summary.write_text('{"profile": "quick", "run_seconds": {"noise": ["not", "a mapping"]}}')
+    assert reported_costs(summary, "quick") == {}
+    assert f"{summary}: not read for the progress estimate" in caplog.text
+    summary.write_text('{"profile": "quick"}')  # rendered before reports priced their variants
+    assert reported_costs(summary, "quick") == {}

@@ -17,11 +17,13 @@ from click.testing import CliRunner
 from mlflow.tracking import MlflowClient
 
 from benchmark.plan import plan
+from benchmark.records import run_seconds
 from benchmark.render.readback import report_identity
 from benchmark.runner import run_specs
 from benchmark.settings import BenchOptions
 from benchmark.spec import load_spec, suite_specs
 from benchmark.threads import default_threads
+from benchmark.work import reported_costs
 from clue_ai.cli import main
 from clue_ai.machine import cpu_description
 from tests.conftest import make_episode, write_dataset
@@ -379,6 +381,13 @@ def test_reproduce_runs_suite_specs_and_writes_the_report(tiny_setup, mlflow_ser
     (dataset,) = summary["datasets"]
     assert Path(dataset["path"]).name == "tiny" and dataset["fingerprint"] == summary["fingerprints"][0]
     assert report_identity(out).device == f"cpu ({cpu_description()})"
+    # each variant's price for the next reproduction's progress estimate: its run's seconds, extraction aside
+    runs = {r.data.tags["variant"]: r for r in _seed_runs(mlflow_server, "comparative", "FINISHED")}
+    prices = reported_costs(out / "report.json", str(tmp_path / "tiny_profile.yaml"))
+    assert set(prices) == {("comparative", label) for label in runs}
+    for label, run in runs.items():
+        recurring = run_seconds(run) - run.data.metrics.get("extract_seconds", 0.0)
+        assert prices["comparative", label] == pytest.approx(max(recurring, 0.0), abs=0.01)
     unknown = CliRunner().invoke(main, ["reproduce", "--only", "nope"])
     assert unknown.exit_code == 1 and "unknown spec(s) ['nope']" in unknown.output
 

@@ -127,7 +127,7 @@ def measured_costs(runs: list) -> dict[tuple[str, str, str], dict[str, float]]:
     epoch and training episode, evaluation per test episode and noise level."""
     import json
 
-    from benchmark.perf.job import run_seconds
+    from benchmark.records import run_seconds
 
     grouped: dict[tuple[str, str, str], list[dict[str, float]]] = {}
     for run in runs:

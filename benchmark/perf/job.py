@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from benchmark.records import run_seconds
+
 PHASES = ("simulation", "extraction", "training", "evaluation", "rendering")
 
 
@@ -39,11 +41,6 @@ def reproduction_runs(run_store, profile: str) -> list:
         return []
     commit = max(runs, key=lambda r: r.info.start_time).data.tags.get("git_commit", "")
     return [r for r in runs if r.data.tags.get("git_commit", "") == commit]
-
-
-def run_seconds(run) -> float:
-    """A run's whole duration from its MLflow start and end times."""
-    return (run.info.end_time - run.info.start_time) / 1000.0
 
 
 def simulation_span(dataset: Path) -> float | None:

@@ -24,7 +24,14 @@ from typing import Any
 import numpy as np
 import yaml
 
-from benchmark.records import detection_key, detection_metrics, noise_key, recorded_classes
+from benchmark.records import (
+    detection_key,
+    detection_metrics,
+    noise_key,
+    recorded_classes,
+    recurring_seconds,
+    run_seconds,
+)
 from benchmark.render.figures import (
     NoiseSeries,
     confusion_grid_png,
@@ -78,6 +85,7 @@ class SpecReport:
     seeds_expected: int = 0
     ignored: int = 0  # finished runs of older configurations of the same variants
     skipped: str | None = None  # why an optional spec did not run (benchmark.datasets.unconfigured)
+    run_seconds: dict[str, float] = field(default_factory=dict)  # by variant: its executed runs' (recorded_cost)
 
 
 def recorded_runs(
@@ -419,12 +427,24 @@ def render_spec(
             report.provenance.add(run.data.tags.get("weights_provenance", "none"))
             device, cpu = run.data.tags.get("device", "?"), run.data.tags.get("cpu")
             report.devices.add(f"{device} ({cpu})" if cpu else device)
+    report.run_seconds = {label: cost for label, runs in grouped.items() if (cost := recorded_cost(runs)) is not None}
     for output in spec.outputs:
         labels = output.variants or [v.label for v in spec.variants]
         block = RENDERERS[output.kind](rec, output, labels)
         if block:
             report.markdown.append(block)
     return report
+
+
+def recorded_cost(runs: Sequence) -> float | None:
+    """A variant's cost, for the next reproduction's progress estimate (:mod:`benchmark.work`): the median of its
+    executed runs' recurring seconds; None when every run was copied from another spec's."""
+    executed = [r for r in runs if "copied_from" not in r.data.tags and r.info.end_time]
+    if not executed:
+        return None
+    return float(
+        np.median([recurring_seconds(run_seconds(r), r.data.metrics.get("extract_seconds", 0.0)) for r in executed])
+    )
 
 
 def _recorded_weights(provenance: str) -> dict[str, Any]:
@@ -505,6 +525,10 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
         "datasets": dataset_origins(datasets),
         "specs": {
             r.spec.name: {"runs": r.seeds_found, "expected": r.seeds_expected, "skipped": r.skipped} for r in reports
+        },
+        # what the next reproduction's progress estimate prices a variant at before its first run (benchmark.work)
+        "run_seconds": {
+            r.spec.name: {k: round(v, 2) for k, v in r.run_seconds.items()} for r in reports if r.run_seconds
         },
     }
     (out / "report.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -31,10 +31,11 @@ ESTIMATE_REFRESH_S = 5.0
 """How often the runs' bar re-estimates while runs are in flight (their seconds so far: :mod:`benchmark.work`)."""
 
 
-def _run(specs, options) -> bool:
-    """Run the specs with a progress bar; print a summary; True when no run failed."""
+def _run(specs, options, report: Path | None = None) -> bool:
+    """Run the specs with a progress bar (its estimate priced by ``report``, the ``report.json`` about to be
+    rendered again, where it is of the same profile); print a summary; True when no run failed."""
     from benchmark.runner import run_specs
-    from benchmark.work import RunningEstimate
+    from benchmark.work import RunningEstimate, reported_costs
 
     out = state().out
     estimate: RunningEstimate | None = None
@@ -51,7 +52,8 @@ def _run(specs, options) -> bool:
 
     def planned(runs, recorded) -> None:  # the bar counts runs; its ETA weighs each by its cost, learnt as they finish
         nonlocal estimate
-        estimate = RunningEstimate(runs, recorded)
+        prices = reported_costs(report, options.profile) if report is not None else {}
+        estimate = RunningEstimate(runs, recorded, prices)
         advance.start(estimate.total(), count=len(runs))
         threading.Thread(target=refresh, name="runs-estimate", daemon=True).start()
 
@@ -235,7 +237,7 @@ def reproduce(only, out, **run_settings) -> None:
         raise ConfigError(f"unknown spec(s) {unknown}: neither a spec file nor one of the suite's specs {suite}")
     specs = [load_spec(name) for name in only or suite]
     options = _options(**run_settings)
-    ok = _run(specs, options)
+    ok = _run(specs, options, out / "report.json")
     index = _render(specs, options, out)
     state().out.print(f"report: {index}", markup=False)
     if not ok:
