@@ -147,8 +147,9 @@ def test_the_compiled_trunk_keys_its_own_entries_and_does_not_depend_on_the_batc
     eager = compiled.model_copy(update={"trunk": "eager"})
     store = FeatureStore(tmp_path / "fs", device="cpu", batch_size=5)
     assert store.trunk_mode(compiled) == "compiled" and store.resolve(compiled).provenance["trunk"] == "compiled"
-    batched = store.visual(episodes, compiled, pre)  # 12 frames in batches of 5, 5, 2
-    alone = FeatureStore(tmp_path / "other", device="cpu", batch_size=1).visual(episodes[-1:], compiled, pre)
+    batched = store.visual(episodes, compiled, pre)  # 12 frames in batches of 5, 5, 2: the last episode's split
+    # alone, its 4 frames in one batch (not of 1: torch.compile specialises size 1, a third compile for nothing)
+    alone = FeatureStore(tmp_path / "other", device="cpu", batch_size=4).visual(episodes[-1:], compiled, pre)
     np.testing.assert_array_equal(alone[0], batched[-1])
     reference = store.visual(episodes, eager, pre)
     assert store.stats.frames_extracted == 24  # the eager features are not read from the compiled entries

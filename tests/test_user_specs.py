@@ -63,12 +63,14 @@ def test_the_suite_specs_are_valid_under_every_suite_profile():
 
 def test_reproduce_only_takes_a_spec_file_and_refuses_what_is_neither(tmp_path, monkeypatch):
     spec = _write(tmp_path / "mine.yaml", PLUGINS_ONLY)
-    ran: list[list[str]] = []
+    ran: list[tuple[list[str], Path]] = []
     monkeypatch.setattr("benchmark.render.report.render_reproduction", lambda *a: tmp_path / "README.md")
-    monkeypatch.setattr("clue_ai.cli.bench._run", lambda specs, options: ran.append([s.name for s in specs]) or True)
+    monkeypatch.setattr(
+        "clue_ai.cli.bench._run", lambda specs, options, report: ran.append(([s.name for s in specs], report)) or True
+    )
     result = CliRunner().invoke(main, ["reproduce", "--only", str(spec), "--only", "noise", "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
-    assert ran == [["plugins_only", "noise"]]
+    assert ran == [(["plugins_only", "noise"], tmp_path / "report.json")]  # the report it renders over prices it
     refused = CliRunner().invoke(main, ["reproduce", "--only", str(tmp_path / "missing.yaml")])
     assert refused.exit_code == 1 and "neither a spec file nor one of the suite's specs" in refused.output
 
@@ -89,7 +91,7 @@ def _run(run_id: str, label: str, seed: int, f1: float, csv: bytes) -> SimpleNam
     tags = {"profile": "quick", "variant": label, "variant_hash": label, "seed": str(seed), "seeds_planned": "2"}
     metrics = {"precision": f1, "recall": f1, "f1": f1}
     return SimpleNamespace(
-        info=SimpleNamespace(run_id=run_id, start_time=seed),
+        info=SimpleNamespace(run_id=run_id, start_time=seed, end_time=seed + 1000),  # ms, as MLflow's RunInfo
         data=SimpleNamespace(tags=tags, metrics=metrics, params={"dataset_path": "data/sim-quick"}),
         csv=csv,
     )

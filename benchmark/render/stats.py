@@ -26,7 +26,7 @@ What is computed, with scipy.stats (nothing hand-rolled but the weighted F1 itse
   test, each drawn episode bringing every seed's prediction of it (2 000 resamples, seeded). The permutation test
   swaps each (seed, episode) pair on its own, so it answers "do the rows differ on these test sets"; an episode
   that several seeds test is one draw of the simulator's episodes, not several, and a claim about *new* episodes
-  (pooled dataset draws: ``bench compare --pool``) needs this SE. Measured on the standard reports it is 1.0–1.5
+  (pooled dataset draws: ``bench pool``) needs this SE. Measured on the standard reports it is 1.0–1.5
   times the test's (docs/benchmark.md); the table's note gives the median ratio.
 
 The same machinery scores failure *detection* (a ``task: detection`` spec): a :class:`Statistic` of the
