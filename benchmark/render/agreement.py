@@ -38,21 +38,19 @@ from scipy import stats
 
 from benchmark.render.pooling import pool_tests
 from benchmark.render.readback import (
-    COMPARISON_COLUMNS,
     RESOLVED,
     ROW_COLUMNS,
     TESTED,
     ReportIdentity,
+    comparisons,
     refuse_one_dataset,
     report_identity,
     row_values,
     side_by_side,
-    verdicts,
 )
 from benchmark.render.stats import ALPHA, holm
 
 AGREEMENTS = ("replicated", "contradicted", "A only", "B only", "neither", "not comparable")
-_SAME_COMPARISON = ["variant", "metric", "delta_a", "verdict_a", "delta_b", "verdict_b"]
 ROWS_NAMED = 3  # the rows that moved most, named on the page
 
 
@@ -79,11 +77,7 @@ def compare_reports(a: Path, b: Path, pool: bool = False) -> pd.DataFrame:
     """
     if pool:
         refuse_one_dataset([report_identity(a), report_identity(b)])
-    out = side_by_side([a, b], verdicts, COMPARISON_COLUMNS)
-    out[["verdict_a", "verdict_b"]] = out[["verdict_a", "verdict_b"]].fillna("absent")
-    out = out[(out.verdict_a != "reference") & (out.verdict_b != "reference")]
-    # a table built from another's runs (time_elapsed from feature_extraction's) repeats its comparisons: once each
-    out = out.drop_duplicates(subset=_SAME_COMPARISON).reset_index(drop=True)
+    out = comparisons([a, b])
     out["agreement"] = [agreement(r.verdict_a, r.delta_a, r.verdict_b, r.delta_b) for r in out.itertuples(index=False)]
     tested = out.verdict_a.isin(TESTED) & out.verdict_b.isin(TESTED)
     out["z_between"] = ((out.delta_a - out.delta_b) / np.hypot(out.se_a, out.se_b)).where(tested)

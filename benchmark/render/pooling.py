@@ -26,15 +26,13 @@ import pandas as pd
 from scipy import stats
 
 from benchmark.render.readback import (
-    COMPARISON_COLUMNS,
     RESOLVED,
     TESTED,
     ReportIdentity,
+    comparisons,
     labels,
     refuse_one_dataset,
     report_identity,
-    side_by_side,
-    verdicts,
 )
 from benchmark.render.stats import ALPHA, holm, minimum_detectable_effect
 from clue_ai.errors import ConfigError
@@ -94,12 +92,7 @@ def pool_reports(folders: Sequence[Path]) -> pd.DataFrame:
         raise ConfigError("one report named twice: pooling it would count its episodes twice")
     refuse_one_dataset([report_identity(folder) for folder in folders])
     names = labels(len(folders))
-    out = side_by_side(folders, verdicts, COMPARISON_COLUMNS)
-    verdict = [f"verdict_{name}" for name in names]
-    out[verdict] = out[verdict].fillna("absent")
-    out = out[~(out[verdict] == "reference").any(axis=1)]
-    same = ["variant", "metric", *(f"{c}_{name}" for c in ("delta", "verdict") for name in names)]
-    out = out.drop_duplicates(subset=same).reset_index(drop=True)
+    out = comparisons(folders)
     pool_tests(out, names)
     p_between = np.where(out.q_df > 0, stats.chi2.sf(out.q_between, out.q_df), np.nan)
     out["p_between_holm"] = holm(list(p_between))

@@ -191,6 +191,20 @@ def side_by_side(folders: Sequence[Path], read: Callable[[Path], pd.DataFrame], 
     return out
 
 
+def comparisons(folders: Sequence[Path]) -> pd.DataFrame:
+    """Every paired comparison any of the reports holds (:func:`verdicts` side by side; ``absent`` where a report
+    lacks it), without the reference rows, and once each: a table built from another's runs (``time_elapsed``
+    re-tabulates ``feature_extraction``'s) repeats its comparisons with the same numbers in every report, and
+    is kept under the first table by name."""
+    names = labels(len(folders))
+    out = side_by_side(folders, verdicts, COMPARISON_COLUMNS)
+    verdict = [f"verdict_{name}" for name in names]
+    out[verdict] = out[verdict].fillna("absent")
+    out = out[~(out[verdict] == "reference").any(axis=1)]
+    same = ["variant", "metric", *(f"{c}_{name}" for c in ("delta", "verdict") for name in names)]
+    return out.drop_duplicates(subset=same).reset_index(drop=True)
+
+
 def refuse_one_dataset(identities: Sequence[ReportIdentity]) -> None:
     """Refuse to pool reports two of which share a dataset or an episode plan: not independent draws."""
     for a, b in combinations(identities, 2):

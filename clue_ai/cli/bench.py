@@ -154,15 +154,19 @@ def render(specs, out, **run_settings) -> None:
     state().out.print(str(index), markup=False)
 
 
-@bench_group.command("compare")
-@click.argument("report_a", type=click.Path(path_type=Path))
-@click.argument("report_b", type=click.Path(path_type=Path))
-@click.option(
+_markdown_out = click.option(
     "--out",
     type=click.Path(path_type=Path),
     default=None,
     help="Markdown file to write (and a CSV beside it with the same name); default: print the Markdown.",
 )
+"""The ``--out`` of the commands that set report folders side by side (``compare``, ``pool``)."""
+
+
+@bench_group.command("compare")
+@click.argument("report_a", type=click.Path(path_type=Path))
+@click.argument("report_b", type=click.Path(path_type=Path))
+@_markdown_out
 @click.option(
     "--pool",
     is_flag=True,
@@ -183,12 +187,7 @@ def compare(report_a: Path, report_b: Path, out: Path | None, pool: bool) -> Non
 
 @bench_group.command("pool")
 @click.argument("reports", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option(
-    "--out",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="Markdown file to write (and a CSV beside it with the same name); default: print the Markdown.",
-)
+@_markdown_out
 def pool(reports: tuple[Path, ...], out: Path | None) -> None:
     """Pool the paired tests of two or more rendered reports of independent dataset draws (different dataset
     seeds): each comparison's pooled Δ, MDE and verdict, on the draws' test sets and over their test episodes,
