@@ -19,14 +19,17 @@ TOOL_CACHES = ("__pycache__", ".pytest_cache", ".ruff_cache", ".hypothesis", ".n
 def repo_changes(repo: Path = REPO) -> set[str] | None:
     """``git status`` lines of files that are not in the repository: untracked ones, and ignored folders or
     files (collapsed: listing every file of ``.nox`` would take seconds), minus tool caches; None outside git.
-    Edits to tracked files are not counted (a developer may be editing while the tests run)."""
+    Edits to tracked files are not counted (a developer may be editing while the tests run). Ignored paths are
+    those that match a pattern (``--ignored=matching``), which git lists without walking them: ``traditional``
+    walks every ignored folder, 0.2–0.5 s a call beside ``.nox`` and ``data/``, 3–8 minutes over the suite's two
+    calls a test."""
 
     def status(*options: str) -> list[str]:
         command = ["git", "-C", str(repo), "status", "--porcelain", *options]
         return subprocess.run(command, capture_output=True, text=True, check=True).stdout.splitlines()
 
     try:
-        lines = status("--untracked-files=all") + status("--untracked-files=normal", "--ignored=traditional")
+        lines = status("--untracked-files=all") + status("--untracked-files=normal", "--ignored=matching")
     except (OSError, subprocess.CalledProcessError):  # no git, or not a checkout (an sdist)
         return None
     added = (line for line in lines if line.startswith(("??", "!!")))

@@ -12,21 +12,24 @@ import pytest
 from tests.conftest import REPO, repo_changes
 
 
-def test_repo_changes_sees_a_new_untracked_file_and_an_ignored_folder():
+def test_repo_changes_sees_a_new_untracked_file_and_an_ignored_folder_or_file():
     before = repo_changes()
     if before is None:
         pytest.skip("not a git checkout")
-    probe, ignored = REPO / "clean-tree-probe.txt", REPO / "mlruns"
-    assert not probe.exists() and not ignored.exists(), "leftovers of an earlier run; remove them"
+    probe, ignored, folder = REPO / "clean-tree-probe.txt", REPO / "mlruns", REPO / "clean-tree-probe"
+    assert not any(p.exists() for p in (probe, ignored, folder)), "leftovers of an earlier run; remove them"
     try:
         probe.write_text("left behind")
         (ignored / "1").mkdir(parents=True)
         (ignored / "1" / "meta.yaml").write_text("{}")
+        folder.mkdir()
+        (folder / "store.db").write_text("")  # ignored (*.db) in a folder that is not
         new = repo_changes() - before
-        assert new == {"?? clean-tree-probe.txt", "!! mlruns/"}
+        assert new == {"?? clean-tree-probe.txt", "!! mlruns/", "!! clean-tree-probe/store.db"}
     finally:
         probe.unlink(missing_ok=True)
         shutil.rmtree(ignored, ignore_errors=True)
+        shutil.rmtree(folder, ignore_errors=True)
     assert repo_changes() == before
 
 
