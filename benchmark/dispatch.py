@@ -5,17 +5,22 @@ just before it is submitted, and only then is "already recorded" asked again and
 leftovers (a killed run) deleted; a run another live driver has claimed is left to it. A run whose
 config is finished in another spec's experiment is copied with its artifacts instead of being run.
 Runs are submitted as the executor frees up, so two drivers share a spec's runs rather than one
-taking them all.
+taking them all. Specs are handed out in order (:func:`dispatch_specs`), but a spec's last runs do not hold
+the next one back: once a spec has nothing left to hand out, a free worker takes the next spec's first run
+that no earlier spec has still to finish (that one waits, to be copied). At spec ends one worker used to
+sit idle while the other finished: the quick demo's workers were 90 % busy, some specs 78 %.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Set as AbstractSet
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from benchmark.execute import RunEnv, execute_runs
 from benchmark.executors import RunExecutor
@@ -65,65 +70,48 @@ class SpecDispatch:
     seeds_planned: dict[str, int] = field(default_factory=dict)  # by variant: what the renderer expects
     normal_class: str | None = None  # a detection spec's: every run it records, executed or copied, carries
     # its detection metrics (the source of a copy, e.g. the comparative spec's, did not record them)
-    fit_together: int = 1  # the profile's: seeds of one variant executed as one batch (see execute)
+    fit_together: int = 1  # the profile's: seeds of one variant executed as one batch (dispatch_specs)
     on_submit: Callable[[list[RunConfig]], None] | None = None  # told each batch as it is handed to the executor
     parents: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.elsewhere = self.run_store.finished_by_hash()
+        self.elsewhere: dict[str, Any] | None = None  # finished runs by config hash, read when the spec starts
 
-    def execute(self, pending: list[RunConfig], executor: RunExecutor) -> Iterator[RunOutcome]:
-        """Yield a :class:`RunOutcome` for every pending run, at most ``executor.capacity`` batches in flight.
-
-        A batch is one run, or up to ``fit_together`` seeds of one variant whose method trains models together
-        (:meth:`~clue_ai.methods.Method.trains_together`), executed as one task (:func:`execute_runs`)."""
-        claims = self.run_store.claims
-        queue = list(pending)
-        in_flight: dict[Future, tuple[float, list[tuple[RunConfig, str]]]] = {}  # submitted when, its runs
-        while queue or in_flight:
-            while queue and len(in_flight) < executor.capacity:
-                batch = []
-                for run in self._next_batch(queue):
-                    claim = claims.acquire(self.experiment_id, run.config_hash)
-                    if claim is None:  # another live process is on it
-                        self.counts.claimed_elsewhere += 1
-                        yield RunOutcome(run)
-                        continue
-                    env = self._prepare(run)
-                    if env is None:  # recorded meanwhile, or copied from another spec
-                        claims.release(claim)
-                        yield RunOutcome(run)
-                        continue
-                    batch.append((run, claim, env))
-                if batch:
-                    runs, envs = [r for r, _, _ in batch], [e for _, _, e in batch]
-                    if self.on_submit is not None:
-                        self.on_submit(runs)
-                    submitted = time.monotonic()  # before: the inline executor runs the batch within submit
-                    future = executor.submit(execute_runs, runs, envs)
-                    in_flight[future] = (submitted, [(r, c) for r, c, _ in batch])
-            if not in_flight:
+    def hand_out(
+        self, queue: list[RunConfig], waiting: AbstractSet[str], finished_here: AbstractSet[str]
+    ) -> tuple[list[tuple[RunConfig, str, RunEnv]], list[RunOutcome]]:
+        """Take the next batch off ``queue`` (from its first run whose config is not ``waiting`` for an earlier
+        spec to finish it), claimed and prepared: the runs to submit with their claims and envs, and the outcomes
+        of those that need no executing (recorded meanwhile, copied, or being run by another live process).
+        ``finished_here``: the configs this driver has executed so far, which a later spec copies."""
+        if self.elsewhere is None:
+            self.elsewhere = self.run_store.finished_by_hash()
+        batch, outcomes = [], []
+        for run in self._next_batch(queue, waiting):
+            claim = self.run_store.claims.acquire(self.experiment_id, run.config_hash)
+            if claim is None:  # another live process is on it
+                self.counts.claimed_elsewhere += 1
+                outcomes.append(RunOutcome(run))
                 continue
-            finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
-            for future in finished:
-                error = future.exception()
-                submitted, runs_claimed = in_flight.pop(future)
-                seconds = (time.monotonic() - submitted) / len(runs_claimed)
-                metrics = future.result() if error is None else [{} for _ in runs_claimed]
-                for (run, claim), run_metrics in zip(runs_claimed, metrics, strict=True):
-                    claims.release(claim)
-                    if error is None:
-                        self.counts.executed += 1
-                    failure = None if error is None else f"{type(error).__name__}: {error}"
-                    yield RunOutcome(run, failure, seconds, run_metrics.get("extract_seconds", 0.0))
+            if run.config_hash in finished_here and run.config_hash not in self.elsewhere:
+                self.elsewhere = self.run_store.finished_by_hash()  # an earlier spec ran it since this one started
+            env = self._prepare(run)
+            if env is None:  # recorded meanwhile, or copied from another spec
+                self.run_store.claims.release(claim)
+                outcomes.append(RunOutcome(run))
+                continue
+            batch.append((run, claim, env))
+        return batch, outcomes
 
-    def _next_batch(self, queue: list[RunConfig]) -> list[RunConfig]:
-        """Take the next run off ``queue``, with the later seeds of its variant when they are fitted together."""
-        first = queue.pop(0)
-        if self.fit_together < 2 or first.explain_class is not None or not get_method(first.method).trains_together():
-            return [first]
-        batch = [first, *[run for run in queue if run.variant_hash == first.variant_hash][: self.fit_together - 1]]
-        for run in batch[1:]:
+    def _next_batch(self, queue: list[RunConfig], waiting: AbstractSet[str]) -> list[RunConfig]:
+        """Take the first run of ``queue`` whose config is not ``waiting`` off it, with the later seeds of its
+        variant when they are fitted together."""
+        first = next(run for run in queue if run.config_hash not in waiting)
+        batch = [first]
+        if self.fit_together > 1 and first.explain_class is None and get_method(first.method).trains_together():
+            mates = [run for run in queue if run is not first and run.variant_hash == first.variant_hash]
+            batch += [run for run in mates if run.config_hash not in waiting][: self.fit_together - 1]
+        for run in batch:
             queue.remove(run)
         return batch
 
@@ -171,4 +159,62 @@ class SpecDispatch:
         return str(self.seeds_planned.get(run.variant, 0))
 
 
-__all__ = ["DispatchCounts", "RunOutcome", "SpecDispatch"]
+def dispatch_specs(work: Sequence[tuple[SpecDispatch, list[RunConfig]]], executor: RunExecutor) -> Iterator[RunOutcome]:
+    """Yield a :class:`RunOutcome` for every pending run of every spec, at most ``executor.capacity`` batches in
+    flight, handed out in order (module docstring): a free worker takes the first spec's next run, or, once that
+    spec has nothing left to hand out, the next spec's first run whose config no earlier spec has still to finish.
+
+    A batch is one run, or up to ``fit_together`` seeds of one variant whose method trains models together
+    (:meth:`~clue_ai.methods.Method.trains_together`), executed as one task (:func:`execute_runs`)."""
+    queues = [(dispatch, list(pending)) for dispatch, pending in work]
+    in_flight: dict[Future, tuple[float, SpecDispatch, list[tuple[RunConfig, str]]]] = {}  # submitted when, by whom
+    finished_here: set[str] = set()
+    while any(queue for _, queue in queues) or in_flight:
+        while len(in_flight) < executor.capacity:
+            taken = _take_next(queues, in_flight, finished_here)
+            if taken is None:
+                break
+            dispatch, batch, outcomes = taken
+            yield from outcomes
+            if batch:
+                runs, envs = [r for r, _, _ in batch], [e for _, _, e in batch]
+                if dispatch.on_submit is not None:
+                    dispatch.on_submit(runs)
+                submitted = time.monotonic()  # before: the inline executor runs the batch within submit
+                future = executor.submit(execute_runs, runs, envs)
+                in_flight[future] = (submitted, dispatch, [(r, c) for r, c, _ in batch])
+        if not in_flight:
+            continue
+        finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+        for future in finished:
+            error = future.exception()
+            submitted, dispatch, runs_claimed = in_flight.pop(future)
+            seconds = (time.monotonic() - submitted) / len(runs_claimed)
+            metrics = future.result() if error is None else [{} for _ in runs_claimed]
+            for (run, claim), run_metrics in zip(runs_claimed, metrics, strict=True):
+                dispatch.run_store.claims.release(claim)
+                if error is None:
+                    dispatch.counts.executed += 1
+                    finished_here.add(run.config_hash)
+                failure = None if error is None else f"{type(error).__name__}: {error}"
+                yield RunOutcome(run, failure, seconds, run_metrics.get("extract_seconds", 0.0))
+
+
+def _take_next(
+    queues: list[tuple[SpecDispatch, list[RunConfig]]],
+    in_flight: Mapping[Future, tuple[float, SpecDispatch, list[tuple[RunConfig, str]]]],
+    finished_here: set[str],
+) -> tuple[SpecDispatch, list[tuple[RunConfig, str, RunEnv]], list[RunOutcome]] | None:
+    """The next batch to hand out and the outcomes of the runs taken with it that need no executing, or None
+    while every run left waits for a config an earlier spec has still to finish."""
+    running = {run.config_hash: dispatch for _, dispatch, runs in in_flight.values() for run, _ in runs}
+    unfinished: set[str] = set()  # configs the specs before this one have queued or running
+    for dispatch, queue in queues:
+        if any(run.config_hash not in unfinished for run in queue):
+            return dispatch, *dispatch.hand_out(queue, unfinished, finished_here)
+        unfinished.update(run.config_hash for run in queue)
+        unfinished.update(h for h, owner in running.items() if owner is dispatch)
+    return None
+
+
+__all__ = ["DispatchCounts", "RunOutcome", "SpecDispatch", "dispatch_specs"]

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from benchmark.datasets import SimulationProgress, unconfigured
-from benchmark.dispatch import DispatchCounts, RunOutcome, SpecDispatch
+from benchmark.dispatch import DispatchCounts, RunOutcome, SpecDispatch, dispatch_specs
 from benchmark.executors import run_executor
 from benchmark.plan import RunConfig, plan
 from benchmark.settings import BenchOptions
@@ -68,9 +68,10 @@ def run_specs(
     Every spec is planned first (simulating a missing dataset, reported to ``progress``), so
     ``on_planned`` gets the whole reproduction's runs to do, in the order they are handed out, and a
     progress bar's ETA covers all of it (weighing each run by its cost: :mod:`benchmark.work`). Specs
-    then run one after another so that a later spec finds the runs an earlier one recorded: a run whose
+    are then handed out in order so that a later spec finds the runs an earlier one recorded: a run whose
     config hash is finished in another spec's experiment (the paper reuses its VGG16-LSTM result in four
-    tables) is copied with its artifacts instead of being trained again.
+    tables) is copied with its artifacts instead of being trained again. A spec's last runs in flight do
+    not hold the next spec back (:func:`benchmark.dispatch.dispatch_specs`).
     """
     check_pretrained(specs, options)  # before any dataset is simulated or opened, before the store exists
     profile = options.loaded_profile()  # a bad profile fails before any store is created
@@ -105,6 +106,7 @@ def run_specs(
             to_run = [run for *_, pending in planned for run in pending]
             finished = run_store.finished_by_hash().values() if to_run else ()
             on_planned(to_run, recorded(finished, {run.variant_hash for run in to_run}))
+        work = []
         for spec, runs, experiment_id, pending in planned:
             seeds = {label: sum(1 for r in runs if r.variant == label) for label in {r.variant for r in runs}}
             normal = spec.normal_class if spec.task == "detection" else None
@@ -121,20 +123,21 @@ def run_specs(
                 profile.fit_together,
                 on_runs_started,
             )
-            for outcome in dispatch.execute(pending, executor):
-                run = outcome.run
-                if outcome.error is not None:
-                    result.failures.append(RunFailure(run, outcome.error))
-                    log.error(
-                        "run failed: %s seed %s of %s (%s): %s",
-                        run.variant,
-                        run.seed,
-                        run.spec_name,
-                        run.config_hash,
-                        outcome.error,
-                    )
-                if on_run_done:
-                    on_run_done(outcome)
+            work.append((dispatch, pending))
+        for outcome in dispatch_specs(work, executor):
+            run = outcome.run
+            if outcome.error is not None:
+                result.failures.append(RunFailure(run, outcome.error))
+                log.error(
+                    "run failed: %s seed %s of %s (%s): %s",
+                    run.variant,
+                    run.seed,
+                    run.spec_name,
+                    run.config_hash,
+                    outcome.error,
+                )
+            if on_run_done:
+                on_run_done(outcome)
     finally:
         executor.close()
         run_store.claims.close()

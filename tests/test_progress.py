@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import logging
 
 import pytest
 from rich.console import Console
@@ -282,6 +283,7 @@ def test_the_last_reports_prices_make_an_unseen_heavy_variant_cost_what_it_did_t
 def test_a_report_json_that_cannot_be_read_is_named_and_prices_nothing(tmp_path, caplog):
     from benchmark.work import reported_costs
 
+    caplog.set_level(logging.WARNING, logger="benchmark.work")  # whatever level an earlier CLI test left the root at
     assert reported_costs(tmp_path / "absent.json", "quick") == {}
     summary = tmp_path / "report.json"
     summary.write_text('{"profile": "quick", "run_seconds": {"noise": ["not", "a mapping"]}}')
