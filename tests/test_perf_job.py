@@ -48,6 +48,19 @@ def test_the_last_reproduction_is_broken_down_by_phase(store, tmp_path):
     assert phases["rendering"] is None
     text = "\n".join(markdown(job))
     assert "| training | 5.0 |" in text and "rendering | — |" in text
+    assert job["workers_busy"] is None and "busy" not in text  # the runs do not say how many workers ran them
+
+
+def test_runs_one_after_another_on_two_workers_kept_them_at_most_half_busy(tmp_path):
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    run_store = RunStore(uri)
+    experiment = run_store.experiment_id("feature_extraction")
+    parent = run_store.parent_run_id(experiment, "v", "VGG16", {"profile": "quick"})
+    for _ in range(3):
+        record(run_store, experiment, parent, {"fit_seconds": 0.1}, {"workers": "2"})
+    job = job_phases(uri, "quick", render=False)
+    assert 0.1 < job["workers_busy"] <= 0.5  # one run at a time: one of the two workers idle throughout
+    assert f"their workers busy {job['workers_busy']:.1%} of it" in "\n".join(markdown(job))
 
 
 def test_no_records_says_so(tmp_path):

@@ -16,7 +16,9 @@ its MLflow start and end times give its whole duration. The phases:
 
 The last reproduction is the runs of ``profile`` tagged with the most recent ``git_commit``; runs
 copied from another spec (tag ``copied_from``) cost no compute and are only counted. With several
-workers the phase sums exceed the wall time; both are given.
+workers the phase sums exceed the wall time; both are given, and how busy the workers were over it
+(their run seconds over workers × wall time, from the runs' ``workers`` tag): the rest is a worker
+waiting for work, as at a spec's end before specs overlapped (:mod:`benchmark.dispatch`).
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ def job_phases(
         "evaluation": sum(max(0.0, run_seconds(r) - metric(r, "fit_seconds")) for r in executed),
         "rendering": _render_seconds(tracking_uri, runs, profile) if render else None,
     }
+    wall = (max(r.info.end_time for r in runs) - min(r.info.start_time for r in runs)) / 1000.0
     by_spec: dict[str, dict[str, float]] = {}
     for r in executed:
         row = by_spec.setdefault(r.data.tags.get("spec", "?"), {"runs": 0, "seconds": 0.0})
@@ -83,11 +86,22 @@ def job_phases(
         "runs": len(runs),
         "executed": len(executed),
         "copied": len(runs) - len(executed),
-        "wall_seconds_of_runs": (max(r.info.end_time for r in runs) - min(r.info.start_time for r in runs)) / 1000.0,
+        "wall_seconds_of_runs": wall,
+        "workers_busy": workers_busy(executed, wall),
         "test_seconds_clean": sum(metric(r, "test_seconds") for r in executed),
         "phases": phases,
         "by_spec": by_spec,
     }
+
+
+def workers_busy(executed: list, wall: float) -> float | None:
+    """The share of the workers' time over ``wall`` seconds that the ``executed`` runs took, from their
+    ``workers`` tag; None on a Dask cluster, for runs of differing worker counts, or without the tag."""
+    counts = {r.data.tags.get("workers", "") for r in executed}
+    count = counts.pop() if len(counts) == 1 else ""
+    if not count.isdigit() or int(count) < 1 or wall <= 0:
+        return None
+    return sum(run_seconds(r) for r in executed) / (int(count) * wall)
 
 
 def _render_seconds(tracking_uri: str, runs: list, profile: str) -> float | None:
@@ -112,7 +126,7 @@ def markdown(job: dict[str, Any]) -> list[str]:
     lines += [
         f"`{job['profile']}` profile at commit `{job['git_commit'][:10]}`: {job['runs']} runs recorded "
         f"({job['executed']} executed, {job['copied']} copied from other specs); the executed runs span "
-        f"{job['wall_seconds_of_runs'] / 60:.1f} min of wall time.",
+        f"{job['wall_seconds_of_runs'] / 60:.1f} min of wall time{_busy(job)}.",
         "",
         "| phase | seconds | share |",
         "| --- | --- | --- |",
@@ -135,3 +149,8 @@ def markdown(job: dict[str, Any]) -> list[str]:
         "",
     ]
     return lines
+
+
+def _busy(job: dict[str, Any]) -> str:
+    busy = job.get("workers_busy")
+    return "" if busy is None else f", their workers busy {busy:.1%} of it"
