@@ -94,7 +94,8 @@ class SpecDispatch:
                 outcomes.append(RunOutcome(run))
                 continue
             if run.config_hash in finished_here and run.config_hash not in self.elsewhere:
-                self.elsewhere = self.run_store.finished_by_hash()  # an earlier spec ran it since this one started
+                # an earlier spec ran it since this one started: read that one run, not the whole store again
+                self.elsewhere.update(self.run_store.finished_by_hash(run.config_hash))
             env = self._prepare(run)
             if env is None:  # recorded meanwhile, or copied from another spec
                 self.run_store.claims.release(claim)
@@ -207,13 +208,13 @@ def _take_next(
 ) -> tuple[SpecDispatch, list[tuple[RunConfig, str, RunEnv]], list[RunOutcome]] | None:
     """The next batch to hand out and the outcomes of the runs taken with it that need no executing, or None
     while every run left waits for a config an earlier spec has still to finish."""
-    running = {run.config_hash: dispatch for _, dispatch, runs in in_flight.values() for run, _ in runs}
     unfinished: set[str] = set()  # configs the specs before this one have queued or running
     for dispatch, queue in queues:
         if any(run.config_hash not in unfinished for run in queue):
             return dispatch, *dispatch.hand_out(queue, unfinished, finished_here)
         unfinished.update(run.config_hash for run in queue)
-        unfinished.update(h for h, owner in running.items() if owner is dispatch)
+        running = (runs for _, owner, runs in in_flight.values() if owner is dispatch)
+        unfinished.update(run.config_hash for runs in running for run, _ in runs)
     return None
 
 

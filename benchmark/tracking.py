@@ -171,13 +171,15 @@ class RunStore:
         runs = self._children([experiment_id], "attributes.status = 'FINISHED'")
         return {r.data.tags["config_hash"] for r in runs}
 
-    def finished_by_hash(self) -> dict[str, Any]:
-        """Every finished seed run of every experiment, by config hash (the first recorded wins)."""
+    def finished_by_hash(self, config_hash: str | None = None) -> dict[str, Any]:
+        """Every finished seed run of every experiment, or only those of ``config_hash``, by config hash (the
+        first recorded wins)."""
         experiments = [e.experiment_id for e in self.client.search_experiments()]
+        condition = "attributes.status = 'FINISHED'"
+        if config_hash is not None:
+            condition = f"tags.config_hash = '{config_hash}' and {condition}"
         found: dict[str, Any] = {}
-        for run in sorted(
-            self._children(experiments, "attributes.status = 'FINISHED'"), key=lambda r: r.info.start_time
-        ):
+        for run in sorted(self._children(experiments, condition), key=lambda r: r.info.start_time):
             found.setdefault(run.data.tags["config_hash"], run)
         return found
 
