@@ -63,7 +63,6 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-import torchvision.transforms.functional as tvf
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 from torch.nn import functional as F
@@ -330,6 +329,8 @@ class FINONet(Method):
 
     def _augment(self, frames: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         """Colour jitter (RGB) and a horizontal flip (all channels), one draw per episode of the batch."""
+        import torchvision.transforms.functional as tvf  # here: torchvision pulls in torch._dynamo (~2 s)
+
         p, out = self.params, []
         for clip in frames:  # [T, C, S, S]
             draws = torch.rand(5, generator=generator).tolist()

@@ -54,13 +54,17 @@ def eager_trunks():
 
 @pytest.fixture
 def compiled_trunks(monkeypatch):
-    """A real C++ compiler for ``trunk: auto`` (skips where there is none)."""
+    """A real C++ compiler for ``trunk: auto`` (skips where there is none). Inductor reads $CXX once, when
+    its config is first imported, which may have been under ``eager_trunks``: its setting is patched too."""
     import shutil
+
+    from torch._inductor import config as inductor_config
 
     compiler = shutil.which("c++") or shutil.which("g++") or shutil.which("clang++")
     if compiler is None:
         pytest.skip("no C++ compiler: torch.compile cannot build a CPU trunk here")
     monkeypatch.setenv("CXX", compiler)
+    monkeypatch.setattr(inductor_config.cpp, "cxx", (None, compiler))
 
 
 @pytest.fixture(autouse=True)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import pytest
 from click.testing import CliRunner
@@ -98,3 +100,19 @@ def test_a_broken_plugin_is_listed_with_its_error(tmp_path, monkeypatch):
     assert "params" in infos["ipca-hmm"]
     shown = run("methods", "show", "broken")
     assert shown.exit_code == 1 and "method 'broken' (no_such_module_here:Method) failed to load" in shown.output
+
+
+def test_listing_methods_does_not_import_torchvision():
+    """torchvision pulls in ``torch._dynamo`` (about 2 s a process); commands that build no trunk (listing
+    methods, planning runs) must not pay it. A subprocess, since this test process imported it long ago."""
+    probe = (
+        "import sys\n"
+        "from clue_ai.cli import main\n"
+        "from clue_ai.methods import available_methods, get_method\n"
+        "main(['methods', 'list', '--json'], standalone_mode=False)\n"
+        "[get_method(name) for name in available_methods()]\n"
+        "print(sorted(m for m in ('torchvision', 'torch._dynamo') if m in sys.modules))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "[]"

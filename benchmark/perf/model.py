@@ -58,11 +58,11 @@ from clue_ai.cluenet import ClueAI, ClueAINet
 from clue_ai.cluenet.training import ModelInputs, TrainConfig, seeded, train
 from clue_ai.data.episode import Episode
 from clue_ai.features import (
-    GFLOP_PER_FRAME,
     BackboneSpec,
     FeatureStore,
     build_trunk,
     compile_trunk,
+    gflop_per_frame,
     read_entry,
     resolve_trunk_mode,
     resolve_weights,
@@ -164,9 +164,9 @@ def backbone_throughput(name: str, frames: int, batch: int) -> dict[str, Any]:
         fps = batches * batch / seconds
         result[row] = {
             "frames_per_s": fps,
-            "gflop_per_s": fps * GFLOP_PER_FRAME[name],
+            "gflop_per_s": fps * gflop_per_frame(name),
             "gemm_gflop_per_s": gemm,
-            "fraction_of_gemm": fps * GFLOP_PER_FRAME[name] / gemm,
+            "fraction_of_gemm": fps * gflop_per_frame(name) / gemm,
         }
         if name == "vgg16" and row == result["default"]:  # the backbone with a target: where its time goes
             from torch.profiler import profile
@@ -531,7 +531,7 @@ def target_lines(results: dict[str, Any]) -> list[str]:
         precision, trunk = EXTRACTION_MODES[vgg["default"]]
         name = f"VGG16 {precision} extraction ({trunk})"
         rows.append((f"{name} ≥ 80 % of the {precision} GEMM rate", f"{default['fraction_of_gemm']:.0%}"))
-        ceiling = default["gemm_gflop_per_s"] / GFLOP_PER_FRAME["vgg16"]  # every FLOP at the GEMM rate
+        ceiling = default["gemm_gflop_per_s"] / gflop_per_frame("vgg16")  # every FLOP at the GEMM rate
         reach = "" if ceiling >= TARGETS["vgg16_extraction_frames_per_s"] else f": out of reach in {precision}"
         value = f"{default['frames_per_s']:.1f} frames/s (the {precision} GEMM rate allows {ceiling:.1f}{reach})"
         rows.append((f"{name} ≥ 25 frames/s", value))
