@@ -103,8 +103,8 @@ def test_a_broken_plugin_is_listed_with_its_error(tmp_path, monkeypatch):
 
 
 def test_listing_methods_does_not_import_torchvision():
-    """torchvision pulls in ``torch._dynamo`` (about 2 s a process); commands that build no trunk (listing
-    methods, planning runs) must not pay it. A subprocess, since this test process imported it long ago."""
+    """torchvision pulls in ``torch._dynamo`` (about 2 s a process); listing methods and loading their
+    classes build no trunk and must not pay it. A subprocess, since this test process imported it long ago."""
     probe = (
         "import sys\n"
         "from clue_ai.cli import main\n"

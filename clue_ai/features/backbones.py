@@ -103,12 +103,17 @@ def gflop_per_frame(name: str) -> float:
     return 2.0 * _imagenet_weights(name).meta["_ops"]
 
 
-def _imagenet_weights(name: str) -> Any:
-    """torchvision's ``IMAGENET1K_V1`` weights entry of ``name``. torchvision is imported here, not at module
-    level: it pulls in ``torch._dynamo`` (~2 s), which a CLI command that builds no trunk never needs."""
+def _torchvision_models() -> Any:
+    """``torchvision.models``, imported on first use rather than at module level: torchvision pulls in
+    ``torch._dynamo`` (~2 s), which a CLI command that builds no trunk never needs."""
     import torchvision
 
-    return getattr(torchvision.models, _WEIGHTS_ENUMS[name])[IMAGENET_WEIGHTS]
+    return torchvision.models
+
+
+def _imagenet_weights(name: str) -> Any:
+    """torchvision's ``IMAGENET1K_V1`` weights entry of ``name``."""
+    return getattr(_torchvision_models(), _WEIGHTS_ENUMS[name])[IMAGENET_WEIGHTS]
 
 
 class BackboneSpec(BaseModel):
@@ -410,9 +415,7 @@ def build_trunk(resolved: ResolvedWeights) -> Trunk:
         if spec.name == "efficientnet_lite0":
             model = efficientnet_lite.build_network()
         else:
-            import torchvision  # see _imagenet_weights
-
-            model = getattr(torchvision.models, spec.name)(weights=None)
+            model = getattr(_torchvision_models(), spec.name)(weights=None)
     if resolved.path is not None:
         try:
             state = torch.load(resolved.path, map_location="cpu", weights_only=True)
