@@ -183,3 +183,39 @@ def test_the_weights_note_says_which_rows_saw_imagenet_features():
     )
     assert random == "random weights (vgg16, not ImageNet): VGG16" and none == "no backbone: p."
     assert weights_note({"p": [run(None)]}, ["p"]) == ""  # a table without a visual stream says nothing
+
+
+def _pairs(rng: np.random.Generator, accuracy: float, reference_accuracy: float, n: int = 300) -> tuple:
+    """A row and its reference over ``n`` (seed, episode) pairs: imbalanced classes, and errors that the two
+    rows share half the time (a hard episode is hard for both), as a table's rows do."""
+    classes, shared = 7, 0.5
+    truth = rng.choice(classes, n, p=[0.2, 0.18, 0.14, 0.12, 0.12, 0.12, 0.12])
+    difficulty = rng.random(n)
+    rows = []
+    for level in (accuracy, reference_accuracy):
+        draw = np.where(rng.random(n) < shared, difficulty, rng.random(n))
+        wrong = (truth + rng.integers(1, classes, n)) % classes
+        rows.append(np.where(draw < level, truth, wrong))
+    keys = tuple((k // 50, f"ep{k % 50}") for k in range(n))
+    return tuple(Predictions(keys, truth, predicted, classes) for predicted in rows)
+
+
+def test_a_true_difference_of_the_mde_is_resolved_about_80_percent_of_the_time(monkeypatch):
+    """The MDE column's promise, checked by simulation: at a true difference equal to the MDE the paired test
+    (α = 0.05, one test) rejects in about 80 % of experiments, at half of it in far fewer. A formula off by a
+    factor of 1.5 either way would give about 45 % or 97 %."""
+    import benchmark.render.stats as stats_module
+
+    monkeypatch.setattr(stats_module, "PERMUTATION_RESAMPLES", 400)  # p-values to 0.0025: ample at α = 0.05
+    monkeypatch.setattr(stats_module, "episode_standard_error", lambda *args: float("nan"))  # not what is checked
+    rng = np.random.default_rng(11)
+    pilot = [paired_test(*_pairs(rng, 0.75, 0.75)) for _ in range(20)]
+    mde = float(np.mean([minimum_detectable_effect(test.se) for test in pilot]))
+    assert 0.05 < mde < 0.15  # about 10 F points at n = 300
+
+    def power(difference: float, experiments: int) -> float:
+        tests = [paired_test(*_pairs(rng, 0.75 - difference, 0.75)) for _ in range(experiments)]
+        return float(np.mean([test.p < 0.05 for test in tests]))
+
+    assert 0.65 <= power(mde, 120) <= 0.92
+    assert power(mde / 2, 60) <= 0.5  # about 29 % in theory

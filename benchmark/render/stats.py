@@ -19,7 +19,8 @@ What is computed, with scipy.stats (nothing hand-rolled but the weighted F1 itse
   standard deviation of the test's own permutation distribution (the difference's standard error
   under no difference, from the pairs' disagreements), and α′ = 0.05 / m for a table of m tests —
   the level Holm's first step tests at. Holm rejects whatever that Bonferroni level rejects, so a
-  difference of the MDE is resolved with at least 80 % power whatever the other rows; a row that
+  difference of the MDE is resolved with about 80 % power whatever the other rows (simulated: 72–78 %;
+  the normal approximation is a little generous: docs/benchmark.md, Statistics); a row that
   predicts every pair as the reference does has no variance to size it from (no MDE).
 * **SE over episodes** beside each paired test (the CSV's ``se_episodes_<metric>``) — the difference's standard
   error when the *test episodes* are the sampling unit: a paired bootstrap over the distinct episodes the pairs
