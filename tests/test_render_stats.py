@@ -219,3 +219,34 @@ def test_a_true_difference_of_the_mde_is_resolved_about_80_percent_of_the_time(m
 
     assert 0.65 <= power(mde, 120) <= 0.92
     assert power(mde / 2, 60) <= 0.5  # about 29 % in theory
+
+
+def _draw(rng: np.random.Generator, interaction: float, episodes: int = 249, seeds: int = 10) -> tuple:
+    """A row and its reference on one draw of ``episodes`` episodes, each seed testing 50 of them: an episode is
+    hard for both rows (a shared effect) and more so for one of them (``interaction``: the row-specific effect's
+    SD, in logits), so a draw's difference depends on which episodes it drew."""
+    classes = 7
+    truth = rng.choice(classes, episodes, p=[0.2, 0.18, 0.14, 0.12, 0.12, 0.12, 0.12])
+    logits = np.array([[1.0], [1.2]]) + rng.normal(0, 1, episodes) + rng.normal(0, interaction, (2, episodes))
+    tested = np.concatenate([rng.choice(episodes, 50, replace=False) for _ in range(seeds)])
+    keys = tuple((k // 50, f"ep{e}") for k, e in enumerate(tested))
+    right = rng.random((2, len(tested))) < 1 / (1 + np.exp(-logits[:, tested]))
+    wrong = (truth[tested] + rng.integers(1, classes, (2, len(tested)))) % classes
+    predicted = np.where(right, truth[tested], wrong)
+    return tuple(Predictions(keys, truth[tested], row, classes) for row in predicted)
+
+
+def test_the_se_over_episodes_is_the_spread_of_the_difference_over_new_draws(monkeypatch):
+    """What `bench pool` rests on, checked by simulation: over independent draws of the episodes the paired
+    difference spreads as the SE over episodes says (within 15–20 %), while the permutation test's SE, which takes
+    every (seed, episode) pair as its own, falls short when the rows' advantage depends on the episode."""
+    import benchmark.render.stats as stats_module
+
+    monkeypatch.setattr(stats_module, "PERMUTATION_RESAMPLES", 200)
+    monkeypatch.setattr(stats_module, "BOOTSTRAP_RESAMPLES", 200)
+    rng = np.random.default_rng(5)
+    tests = [paired_test(*_draw(rng, interaction=3.0)) for _ in range(120)]
+    spread = float(np.std([test.delta for test in tests], ddof=1))
+    over_episodes = float(np.mean([test.se_episodes for test in tests]))
+    assert 0.85 <= over_episodes / spread <= 1.2  # resampling pairs instead of episodes gives about 0.7
+    assert np.mean([test.se for test in tests]) / spread <= 0.8  # 0.64-0.75 on three seeds of 100 draws
