@@ -49,6 +49,7 @@ class BenchOptions(Resources):
     def __post_init__(self) -> None:
         from clue_ai.errors import ConfigError
 
+        super().__post_init__()
         if self.scheduler and self.executor != "dask":
             raise ConfigError("--scheduler needs --executor dask")
         if Path(self.profile).suffix in (".yaml", ".yml"):  # runs are tagged with it: one name for one file
@@ -78,8 +79,10 @@ class TuneSettings(Resources):
 
     method: str = setting(help="Registered method name (see `clue-ai methods list`).")
     dataset: Path = setting(help="Native dataset folder.", type=click.Path(path_type=Path))
-    n_trials: int | None = setting(10, help="Trials this process runs.", type=int)
-    timeout: float | None = setting(None, help="Stop starting trials after this many seconds.", type=float)
+    n_trials: int | None = setting(10, help="Trials this process runs.", type=click.IntRange(min=1))
+    timeout: float | None = setting(
+        None, help="Stop starting trials after this many seconds.", type=click.FloatRange(min=0, min_open=True)
+    )
     storage: str | None = setting(None, help="Journal file path (default ./optuna-journal.log) or an RDB URL.")
     study: str | None = setting(None, help="Study name (default METHOD-seedSEED); an existing study continues.")
     seed: int = setting(0, help="Split seed; the test split is never used.")

@@ -17,14 +17,13 @@ from contextlib import suppress
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from clue_ai.errors import ConfigError
-from clue_ai.methods import get_method, validate_params
+from clue_ai.methods import available_methods, get_method, validate_params
 from clue_ai.pipeline import FAILURE
 from clue_ai.preprocess import PreprocessConfig
-from clue_ai.settings import parse_assignment
+from clue_ai.settings import parse_assignment, read_yaml
 
 SPEC_DIR = Path(__file__).parent / "specs"
 PROFILES_FILE = Path(__file__).parent / "profiles.yaml"
@@ -215,6 +214,14 @@ class Profile(_Strict):
     def _noise_levels(cls, levels: list[float] | None) -> list[float] | None:
         return None if levels is None else checked_noise_levels(levels)
 
+    @field_validator("params")
+    @classmethod
+    def _registered_methods(cls, params: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+        unknown = sorted(set(params) - set(available_methods()))  # a misspelt name would change nothing, silently
+        if unknown:
+            raise ValueError(f"unknown method(s) {unknown}; registered methods: {', '.join(available_methods())}")
+        return params
+
     @property
     def origin(self) -> str:
         """The profile in words, with its file: what to edit when its parameters are wrong."""
@@ -257,18 +264,9 @@ def _format_errors(error: ValidationError, file: str) -> list[str]:
     return [f"{file}: {'.'.join(map(str, e['loc'])) or '(top level)'}: {e['msg']}" for e in error.errors()]
 
 
-def _read_yaml(path: Path) -> Any:
-    try:
-        return yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such spec file") from None
-    except yaml.YAMLError as error:
-        raise ConfigError(f"{path}: invalid YAML: {error}") from None
-
-
 def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
     """Every profile of ``path`` (the suite's ``profiles.yaml``), by name."""
-    raw = _read_yaml(path) or {}
+    raw = read_yaml(path, "profiles file") or {}
     try:
         return {name: Profile(**body).located(f"profile {name!r} of {path}") for name, body in raw.items()}
     except ValidationError as error:
@@ -280,9 +278,9 @@ def load_profile(name_or_path: str, overrides: Sequence[str] = ()) -> Profile:
     (``KEY=VALUE``, dotted keys into the profile's fields, YAML values: :func:`apply_overrides`)."""
     path = Path(name_or_path)
     if path.suffix in (".yaml", ".yml"):
-        raw, origin, file = _read_yaml(path) or {}, f"profile file {path}", str(path)
+        raw, origin, file = read_yaml(path, "profile file") or {}, f"profile file {path}", str(path)
     else:
-        profiles = _read_yaml(PROFILES_FILE) or {}
+        profiles = read_yaml(PROFILES_FILE, "profiles file") or {}
         if name_or_path not in profiles:
             raise ConfigError(f"unknown profile {name_or_path!r}; choose from {sorted(profiles)} or give a YAML file")
         raw, origin, file = profiles[name_or_path], f"profile {name_or_path!r} of {PROFILES_FILE}", str(PROFILES_FILE)
@@ -336,7 +334,7 @@ def suite_specs() -> list[str]:
     """The names of the suite's own specs (``benchmark/specs/*.yaml``), in report order."""
     named = []
     for path in SPEC_DIR.glob("*.yaml"):
-        raw = _read_yaml(path)
+        raw = read_yaml(path, "spec file")
         named.append((raw.get("order", 100) if isinstance(raw, dict) else 100, path.stem))
     return [name for _, name in sorted(named)]
 
@@ -348,7 +346,7 @@ def spec_problems(path: Path, profile: Profile | None = None) -> tuple[Experimen
     variant), and a problem only the profile causes names the profile's file. A schema error does not
     hide the variants' own problems: the well-formed variants are checked on the raw YAML too.
     """
-    raw = _read_yaml(path)
+    raw = read_yaml(path, "spec file")
     if not isinstance(raw, dict):
         return None, [f"{path}: a spec must be a mapping of fields"]
     try:

@@ -32,6 +32,7 @@ from mlflow.utils.mlflow_tags import MLFLOW_PARENT_RUN_ID, MLFLOW_RUN_NAME
 
 from benchmark.claims import Claims
 from benchmark.settings import DEFAULT_ARTIFACTS, DEFAULT_DB, resolve_tracking_uri  # noqa: F401 (re-exported)
+from clue_ai.errors import ConfigError
 
 # The suite shows its own progress, and its stdout carries results (JSON with --json): MLflow's download
 # bars and "View run at" links would be mixed into it.
@@ -85,6 +86,13 @@ def database_lock(url: str) -> Iterator[None]:
         yield
 
 
+def sqlite_path(url: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URL; None for any other store (or an in-memory database)."""
+    if not url.startswith("sqlite:///") or url.removeprefix("sqlite:///") in ("", ":memory:"):
+        return None
+    return Path(url.removeprefix("sqlite:///")).resolve()
+
+
 def flatten(values: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     """Nested mapping → ``{"a.b": "value"}`` strings, as MLflow params want them."""
     flat: dict[str, str] = {}
@@ -103,13 +111,20 @@ class RunStore:
     """The benchmark's runs in an MLflow store: a thin, explicit wrapper around :class:`MlflowClient` for the
     runner, the executor and the renderer."""
 
-    def __init__(self, tracking_uri: str, artifact_root: str | None = None):
+    def __init__(self, tracking_uri: str, artifact_root: str | None = None, create: bool = True):
+        """``create=False`` (the renderer): a SQLite store that does not exist is an error, not a new empty one."""
         self.tracking_uri = tracking_uri
         self.artifact_root = artifact_root
-        with database_lock(tracking_uri):  # the store (and its registry tables) created and migrated once
-            self.client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
-            if "://" in tracking_uri and not tracking_uri.startswith(("http://", "https://")):
-                self.client.search_registered_models(max_results=1)
+        database = sqlite_path(tracking_uri)
+        if not create and database is not None and not database.is_file():
+            raise ConfigError(f"no MLflow store at {database} (--tracking-uri; default: mlflow.db in this folder)")
+        try:
+            with database_lock(tracking_uri):  # the store (and its registry tables) created and migrated once
+                self.client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
+                if "://" in tracking_uri and not tracking_uri.startswith(("http://", "https://")):
+                    self.client.search_registered_models(max_results=1)
+        except MlflowException as error:  # an unknown scheme, an unreachable database
+            raise ConfigError(f"--tracking-uri {tracking_uri!r}: {error.message}") from error
 
     @cached_property
     def claims(self) -> Claims:
@@ -130,8 +145,8 @@ class RunStore:
         if not create:
             return None
         root = self.artifact_root
-        if root is None and self.tracking_uri.startswith("sqlite:///"):
-            database = Path(self.tracking_uri.removeprefix("sqlite:///")).resolve()
+        database = sqlite_path(self.tracking_uri)
+        if root is None and database is not None:
             root = (database.parent / DEFAULT_ARTIFACTS).as_uri()
         location = f"{root.rstrip('/')}/{name}" if root else None
         try:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import secrets
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,9 @@ from clue_ai.preprocess import PreprocessConfig
 from clue_ai.splits import dataset_split
 
 log = logging.getLogger("clue_ai.tune")
+# Optuna prints through its own stderr handler, past the CLI's logging set-up (and --quiet): through the root's
+optuna.logging.disable_default_handler()
+optuna.logging.enable_propagation()
 DEFAULT_JOURNAL = "optuna-journal.log"
 HEARTBEAT_S = 60  # an RDB trial whose worker has not beaten for GRACE_S is marked failed by the next worker
 GRACE_S = 180
@@ -59,9 +63,17 @@ def open_storage(storage: str | None, workdir: Path = Path(".")) -> RDBStorage |
     """An RDB URL (tables created once, under a lock), otherwise a journal file (``storage`` as its path,
     default in ``workdir``)."""
     if storage and "://" in storage:
-        with database_lock(storage):
-            return RDBStorage(storage, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S)
+        from sqlalchemy.exc import SQLAlchemyError
+
+        try:
+            with database_lock(storage), warnings.catch_warnings():
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)  # the heartbeat's: nothing to do
+                return RDBStorage(storage, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S)
+        except SQLAlchemyError as error:  # an unknown dialect, an unreachable server
+            raise ConfigError(f"--storage {storage!r}: not a database Optuna can open ({error})") from error
     path = Path(storage) if storage else workdir / DEFAULT_JOURNAL
+    if path.is_dir() or any(parent.exists() and not parent.is_dir() for parent in path.parents):
+        raise ConfigError(f"--storage {path}: a journal file is written there, and that is a folder or below a file")
     path.parent.mkdir(parents=True, exist_ok=True)
     return JournalStorage(JournalFileBackend(str(path)))
 

@@ -68,10 +68,18 @@ class ClassMap:
             source, sep, target = (x.strip() for x in item.partition("="))
             if not sep or not source or not target:
                 raise ConfigError(f"--class-map {text!r}: expected MODEL_CLASS=TARGET[,...], got {item!r}")
+            if source in mapping:
+                raise ConfigError(f"--class-map {text!r}: {source!r} is mapped twice")
             mapping[source] = target
         if not mapping:
             raise ConfigError(f"--class-map {text!r}: no mapping given")
         return cls(mapping)
+
+    def check_sources(self, model_classes: Sequence[str]) -> None:
+        """Every class the map names is one of the model's: a misspelt one would silently fall to ``*``."""
+        strangers = sorted(set(self.mapping) - {"*", *model_classes})
+        if strangers:
+            raise ConfigError(f"class map sources {strangers} are not classes of the model {list(model_classes)}")
 
     def target(self, model_class: str) -> str:
         target = self.mapping.get(model_class, self.mapping.get("*"))
@@ -111,12 +119,18 @@ def binary_training_class(normal: str, train_classes: Sequence[str], class_map: 
 
 
 def check_classes(model_classes: Sequence[str], classes: Sequence[str], class_map: ClassMap | None) -> None:
-    """A model scores on other classes than its own only through a class map."""
-    if class_map is None and set(classes) != set(model_classes):
-        raise ConfigError(
-            f"the model's classes {list(model_classes)} differ from the test data's {list(classes)}: "
-            "give a class map (MODEL_CLASS=TARGET,...,*=TARGET)"
-        )
+    """A model scores on other classes than its own only through a class map, which maps every one of the model's
+    classes (by name or ``*``) to a class of the test data's: checked before any episode is read."""
+    if class_map is None:
+        if set(classes) != set(model_classes):
+            raise ConfigError(
+                f"the model's classes {list(model_classes)} differ from the test data's {list(classes)}: "
+                "give a class map (MODEL_CLASS=TARGET,...,*=TARGET)"
+            )
+        return
+    unknown = sorted({class_map.target(c) for c in model_classes} - set(classes))
+    if unknown:
+        raise ConfigError(f"class map targets {unknown} are not classes of the test data {list(classes)}")
 
 
 @dataclass

@@ -41,6 +41,25 @@ def default_device() -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
+def check_device(device: str) -> None:
+    """A :class:`~clue_ai.errors.ConfigError` for a device torch does not know, or a GPU this machine lacks: said
+    once, before any run, not by every run that fails on it. ``cpu`` needs no torch import."""
+    if device == "cpu":
+        return
+    import torch
+
+    from clue_ai.errors import ConfigError
+
+    try:
+        parsed = torch.device(device)
+    except RuntimeError:
+        raise ConfigError(f"--device {device!r} is not a torch device (cpu, cuda, cuda:N, ...)") from None
+    if parsed.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"--device {device!r}: torch sees no CUDA GPU on this machine")
+    if parsed.type == "cuda" and parsed.index is not None and parsed.index >= torch.cuda.device_count():
+        raise ConfigError(f"--device {device!r}: this machine has {torch.cuda.device_count()} CUDA GPU(s)")
+
+
 def setting(default: Any = dataclasses.MISSING, *, help: str, factory: Callable[[], Any] | None = None,
             type: Any = None, flag: str | None = None, hidden: bool = False,
             multiple: bool = False) -> Any:  # fmt: skip
@@ -54,6 +73,25 @@ def setting(default: Any = dataclasses.MISSING, *, help: str, factory: Callable[
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
+
+
+def read_yaml(path: Path, what: str) -> Any:
+    """The YAML document in ``path`` (a ``what``: "spec file", "profile file", ...); anything that keeps it from
+    being read is a one-line :class:`~clue_ai.errors.ConfigError` naming the file, not a library's traceback."""
+    from clue_ai.errors import ConfigError
+
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such {what}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: a folder, not a {what}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file, so not a {what}") from None
+    except OSError as error:
+        raise ConfigError(f"{path}: cannot read the {what} ({error.strerror})") from None
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{path}: invalid YAML in the {what}: {' '.join(str(error).split())}") from None
 
 
 def parse_assignment(item: str) -> tuple[str, Any]:
@@ -95,8 +133,10 @@ def cli_options(settings_type: type, *names: str) -> Callable[[Callable], Callab
                 kwargs["type"] = meta["type"]
             if meta.get("multiple"):
                 kwargs["multiple"] = True
+            if not required:  # click >= 8.2 takes an explicit default=None as a default and skips the required check
+                kwargs["default"] = default
             show = has_default and not meta.get("multiple")
-            command = click.option(flag, f.name, default=default, show_default=show, **kwargs)(command)
+            command = click.option(flag, f.name, show_default=show, **kwargs)(command)
         return command
 
     return decorate
@@ -125,3 +165,6 @@ class Resources:
     )
     device: str = setting(factory=default_device, help="torch device (default: cuda if present, else cpu).")
     tracking_uri: str | None = setting(None, help="MLflow tracking URI (default: sqlite ./mlflow.db).")
+
+    def __post_init__(self) -> None:
+        check_device(self.device)

@@ -83,6 +83,23 @@ def test_evaluate_json(workspace):
     assert every.exit_code == 0 and "all (10 episodes)" in every.stdout
 
 
+@pytest.mark.parametrize(
+    ("class_map", "message"),
+    [
+        ("SAF=SAFE,*=LOC", "class map sources ['SAF'] are not classes of the model"),  # would fall to * silently
+        ("SAFE=LOC,SAFE=SAFE,*=LOC", "'SAFE' is mapped twice"),
+        ("SAFE=NOPE,*=LOC", "class map targets ['NOPE'] are not classes of the test data"),
+    ],
+)
+def test_a_class_map_is_checked_against_the_model_and_the_data_before_any_episode_is_read(
+    workspace, class_map, message, tmp_path
+):
+    root, dataset, _ = workspace
+    result = cli("evaluate", str(root / "model"), str(dataset), "--class-map", class_map, features=str(tmp_path))
+    assert result.exit_code == 1 and message in result.stderr
+    assert not any(tmp_path.rglob("*.npz*"))  # no frame was extracted
+
+
 def test_identify_prints_class_probabilities_attention_and_gradcam(workspace):
     root, dataset, _ = workspace
     png = root / "cam.png"

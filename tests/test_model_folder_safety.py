@@ -86,6 +86,17 @@ def test_an_object_array_in_state_npz_is_not_unpickled(tmp_path):
     assert not sentinel.exists()
 
 
+def test_a_state_npz_that_is_no_archive_is_refused_without_a_hint_to_unpickle(tmp_path):
+    folder = tmp_path / "damaged"
+    folder.mkdir()
+    (folder / "method.json").write_text(json.dumps(_description(3)))
+    (folder / STATE_JSON).write_text("{}")
+    (folder / STATE_ARRAYS).write_bytes(b"\x80\x04garbage")  # np.load would take it for a pickle
+    with pytest.raises(ConfigError, match=r"state\.npz: not a NumPy \.npz archive") as error:
+        Method.load(folder)
+    assert "allow_pickle" not in str(error.value)
+
+
 def _fitted_hmm() -> tuple[Method, list, MethodContext]:
     from baselines.ipca_hmm import IPCAHMM
     from clue_ai.testing import PREPROCESS
@@ -99,7 +110,8 @@ def _fitted_hmm() -> tuple[Method, list, MethodContext]:
 def test_a_saved_baseline_is_data_and_reloads_exactly(tmp_path):
     method, test, ctx = _fitted_hmm()
     (tmp_path / "model").mkdir()
-    (tmp_path / "model" / "state.pkl").write_bytes(b"an older save")
+    (tmp_path / "model" / "state.pkl").write_bytes(b"an older save")  # beside its method.json
+    (tmp_path / "model" / "method.json").write_text("{}")
     folder = method.save(tmp_path / "model")
     assert sorted(p.name for p in folder.iterdir()) == sorted(["method.json", STATE_ARRAYS, STATE_JSON])
     loaded, _ = Method.load(folder)

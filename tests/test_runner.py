@@ -171,7 +171,7 @@ def test_tiny_reproduction_through_mlflow_server(tiny_setup, mlflow_server, tmp_
     assert index.count("*Timed on") == 1
 
 
-def test_render_names_a_profile_file_one_way_and_warns_when_none_of_the_runs_are_its(
+def test_render_names_a_profile_file_one_way_and_refuses_when_none_of_the_runs_are_its(
     tiny_setup, mlflow_server, tmp_path, monkeypatch
 ):
     runner = CliRunner()
@@ -187,8 +187,10 @@ def test_render_names_a_profile_file_one_way_and_warns_when_none_of_the_runs_are
     (tmp_path / "other.yaml").write_text(tiny_setup["profile"].read_text())
     other = [a if a != "profile.yaml" else str(tmp_path / "other.yaml") for a in relative]
     empty = runner.invoke(main, ["bench", "render", str(tiny_setup["spec"]), "--out", str(tmp_path / "b"), *other])
-    assert empty.exit_code == 0 and "0/0 runs recorded" in (tmp_path / "b" / "README.md").read_text()
-    assert "tiny_hmm: no runs recorded under profile" in empty.stderr and str(tiny_setup["profile"]) in empty.stderr
+    assert empty.exit_code == 1 and not (tmp_path / "b").exists()  # no empty report where a finished one may be
+    assert "no finished runs of profile" in empty.stderr and f"they have runs of profile '{tiny_setup['profile']}'" in (
+        " ".join(empty.stderr.split())
+    )
 
 
 def test_same_config_in_another_spec_is_copied_not_rerun(tiny_setup, mlflow_server, tmp_path):

@@ -49,6 +49,7 @@ from benchmark.render.readback import (
     side_by_side,
 )
 from benchmark.render.stats import ALPHA, holm
+from clue_ai.errors import ConfigError
 
 AGREEMENTS = ("replicated", "contradicted", "A only", "B only", "neither", "not comparable")
 ROWS_NAMED = 3  # the rows that moved most, named on the page
@@ -75,6 +76,8 @@ def compare_reports(a: Path, b: Path, pool: bool = False) -> pd.DataFrame:
     A comparison another table already holds with the same numbers in both reports (the same runs, as
     ``time_elapsed`` re-tabulates ``feature_extraction``'s) is kept once, under the first table by name.
     """
+    if a.resolve() == b.resolve():
+        raise ConfigError(f"{a} named twice: a report compared with itself replicates every verdict")
     if pool:
         refuse_one_dataset([report_identity(a), report_identity(b)])
     out = comparisons([a, b])

@@ -59,6 +59,7 @@ from benchmark.render.tables import (
 )
 from benchmark.spec import ExperimentSpec, Output
 from benchmark.tracking import RunStore
+from clue_ai.errors import ConfigError
 from clue_ai.metrics import MeanStd, aggregate, mean_confusion
 
 logger = logging.getLogger(__name__)
@@ -406,11 +407,17 @@ RENDERERS = {
 
 
 def render_spec(
-    spec: ExperimentSpec, run_store: RunStore, profile: str, paper: dict[str, Any], out: Path
+    spec: ExperimentSpec,
+    run_store: RunStore,
+    profile: str,
+    paper: dict[str, Any],
+    out: Path,
+    recorded: tuple[dict[str, list], dict[str, int], int] | None = None,
 ) -> SpecReport:
-    """Write every output of ``spec`` under ``out`` (tables/, figures/) from its recorded runs."""
+    """Write every output of ``spec`` under ``out`` (tables/, figures/) from its recorded runs (``recorded``: what
+    :func:`recorded_runs` gave, when the caller has read it already)."""
     report = SpecReport(spec)
-    grouped, planned, report.ignored = recorded_runs(run_store, spec, profile)
+    grouped, planned, report.ignored = recorded or recorded_runs(run_store, spec, profile)
     rec = _Recorded(spec, grouped, planned, run_store, paper, out, report)
     report.seeds_expected = sum(planned.values())
     report.seeds_found = sum(len(runs) for runs in grouped.values())
@@ -560,12 +567,22 @@ def render_reproduction(
 ) -> Path:
     """Render every spec's outputs and the index from MLflow alone; returns the index path. ``skipped``: the
     optional specs that cannot run under the profile, with why (the index says it where their tables would be)."""
-    run_store = RunStore(tracking_uri)
+    run_store = RunStore(tracking_uri, create=False)
+    skipped = skipped or {}
+    recorded = {spec.name: recorded_runs(run_store, spec, profile) for spec in specs if spec.name not in skipped}
+    if recorded and not any(runs for grouped, _, _ in recorded.values() for runs in grouped.values()):
+        # a mistyped store or profile would otherwise replace a finished report with empty tables
+        others = sorted({r.data.tags.get("profile", "?") for name in recorded for r in run_store.finished_runs(name)})
+        hint = f" (they have runs of profile {', '.join(map(repr, others))})" if others else ""
+        raise ConfigError(
+            f"{tracking_uri} has no finished runs of profile {profile!r} for {', '.join(recorded)}{hint}: nothing "
+            f"rendered, nothing in {out} replaced"
+        )
     paper = load_paper()
     reports = []
     for spec in specs:
-        if skipped and spec.name in skipped:
-            reports.append(SpecReport(spec, skipped=skipped[spec.name]))
+        if spec.name in recorded:
+            reports.append(render_spec(spec, run_store, profile, paper, out, recorded[spec.name]))
         else:
-            reports.append(render_spec(spec, run_store, profile, paper, out))
+            reports.append(SpecReport(spec, skipped=skipped[spec.name]))
     return render_index(reports, out, profile, commit, paper)

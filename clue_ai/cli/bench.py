@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from clue_ai.cli.common import progress_bar, state
+from clue_ai.cli.common import OutputPath, progress_bar, state
 from clue_ai.errors import ConfigError
 from clue_ai.settings import cli_options, from_cli
 
@@ -140,7 +140,7 @@ def run(specs, **run_settings) -> None:
 
 @bench_group.command("render")
 @click.argument("specs", nargs=-1)
-@click.option("--out", type=click.Path(path_type=Path), default=Path("reports"), show_default=True)
+@click.option("--out", type=OutputPath("folder"), default=Path("reports"), show_default=True, help="Report folder.")
 @run_options
 def render(specs, out, **run_settings) -> None:
     """Render tables, figures and the report index for SPECS (spec files or suite names; default: the suite's).
@@ -156,7 +156,7 @@ def render(specs, out, **run_settings) -> None:
 
 _markdown_out = click.option(
     "--out",
-    type=click.Path(path_type=Path),
+    type=OutputPath("file", (".md",)),
     default=None,
     help="Markdown file to write (and a CSV beside it with the same name); default: print the Markdown.",
 )
@@ -220,7 +220,7 @@ def _render(specs, options, out: Path) -> Path:
 )
 @click.option(
     "--out",
-    type=click.Path(path_type=Path),
+    type=OutputPath("folder"),
     default=Path("reports"),
     show_default=True,
     help="Where the report is written.",

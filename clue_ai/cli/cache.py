@@ -35,8 +35,8 @@ def verify_command(cache: Path | None, fix: bool, as_json: bool) -> None:
     from clue_ai.features.store import STORE_VERSION, default_cache_dir, verify_store
 
     root = cache or default_cache_dir()
-    if not root.is_dir():
-        raise ConfigError(f"no feature store at {root} (pass --cache DIR)")
+    if not any((root / kind).is_dir() for kind in ("visual", "mfcc")):  # a parent or a stray folder verifies nothing
+        raise ConfigError(f"no feature store at {root}: it has no visual/ or mfcc/ folder (pass --cache DIR)")
     report = verify_store(root, fix=fix)
     cli = state()
     if as_json:

@@ -7,6 +7,7 @@ import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 
 import click
 from rich.console import Console
@@ -197,6 +198,25 @@ class Ticker:
             markup=False,
             highlight=False,
         )
+
+
+class OutputPath(click.Path):
+    """A path the command will write, checked when the command line is parsed, before any work: a file that
+    would be a folder, a folder that would be a file, a file in the way of its folders or the wrong suffix is a
+    usage error naming the option, not a traceback after the work is done (and its result lost)."""
+
+    def __init__(self, kind: str, suffixes: tuple[str, ...] = ()):
+        super().__init__(file_okay=kind == "file", dir_okay=kind == "folder", path_type=Path)
+        self.kind, self.suffixes = kind, suffixes
+
+    def convert(self, value, param, ctx) -> Path:
+        path = super().convert(value, param, ctx)
+        if self.suffixes and path.suffix.lower() not in self.suffixes:
+            self.fail(f"{path} must end in {' or '.join(self.suffixes)}", param, ctx)
+        blocking = next((parent for parent in path.parents if parent.exists() and not parent.is_dir()), None)
+        if blocking is not None:
+            self.fail(f"{path}: {blocking} is a file, so no {self.kind} can be written below it", param, ctx)
+        return path
 
 
 class ClueAIGroup(click.Group):

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 from rich.table import Table
 
-from clue_ai.cli.common import progress_bar, state
+from clue_ai.cli.common import OutputPath, progress_bar, state
 from clue_ai.data import Dataset
 from clue_ai.data.native import finalise, remove_partials
 from clue_ai.data.summary import summarize
@@ -107,7 +107,7 @@ def info(path: Path, as_json: bool) -> None:
 
 @dataset_group.command("preview")
 @click.argument("path", type=click.Path(path_type=Path))
-@click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="PNG file to write.")
+@click.option("--out", "out", required=True, type=OutputPath("file", (".png",)), help="PNG file to write.")
 @click.option("--episodes", "episodes", multiple=True, help="Episode ids to show (default: one per class).")
 def preview(path: Path, out: Path, episodes: tuple[str, ...]) -> None:
     """Draw a contact sheet of PATH: per class one episode's frames, spectrogram and gripper curves."""
@@ -120,9 +120,7 @@ def preview(path: Path, out: Path, episodes: tuple[str, ...]) -> None:
 @dataset_group.command("audit")
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
-@click.option(
-    "--out", "out", type=click.Path(path_type=Path), help="Folder for dataset-audit.json, .md and a .png figure."
-)
+@click.option("--out", "out", type=OutputPath("folder"), help="Folder for dataset-audit.json, .md and a .png figure.")
 @click.option("--seeds", default=5, show_default=True, type=int, help="Stratified splits to cross-validate over.")
 @click.option(
     "--threshold",

@@ -119,7 +119,13 @@ def _print(report: dict[str, Any], found: list[str]) -> None:
     default=None,
     help="Dask scheduler tcp://HOST:PORT to reach (default: $DASK_SCHEDULER_ADDRESS).",
 )
-@click.option("--timeout", type=float, default=2.0, show_default=True, help="Seconds to wait for each server.")
+@click.option(
+    "--timeout",
+    type=click.FloatRange(min=0, min_open=True),
+    default=2.0,
+    show_default=True,
+    help="Seconds to wait for each server.",
+)
 @click.option("--require-imagenet", is_flag=True, help="Exit 1 unless every backbone has ImageNet weights.")
 @click.option("--require-gpu", is_flag=True, help="Exit 1 unless torch sees a CUDA GPU.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")

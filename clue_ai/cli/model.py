@@ -13,13 +13,12 @@ from pathlib import Path
 from typing import Any
 
 import click
-import yaml
 from rich.table import Table
 
-from clue_ai.cli.common import progress_bar, state
+from clue_ai.cli.common import OutputPath, progress_bar, state
 from clue_ai.errors import ConfigError
 from clue_ai.methods.errors import method_errors
-from clue_ai.settings import Resources, cli_options, parse_assignment
+from clue_ai.settings import Resources, cli_options, parse_assignment, read_yaml
 
 
 def parse_settings(config_file: Path | None, overrides: Sequence[str]) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -30,10 +29,7 @@ def parse_settings(config_file: Path | None, overrides: Sequence[str]) -> tuple[
     """
     params: dict[str, Any] = {}
     if config_file is not None:
-        try:
-            loaded = yaml.safe_load(config_file.read_text()) or {}
-        except yaml.YAMLError as error:
-            raise ConfigError(f"{config_file}: invalid YAML ({error})") from None
+        loaded = read_yaml(config_file, "parameter file") or {}
         if not isinstance(loaded, dict):
             raise ConfigError(f"{config_file}: must be a mapping of parameter names to values")
         params = dict(loaded)
@@ -119,7 +115,7 @@ json_option = click.option("--json", "as_json", is_flag=True, help="Print the re
     "--out",
     "out_dir",
     required=True,
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OutputPath("folder"),
     help="Folder to write the trained model to.",
 )
 @click.option("--seed", default=0, show_default=True, help="Seed of the split, initialisation and shuffling.")
@@ -147,7 +143,9 @@ def train_command(
     """
     from clue_ai.data import Dataset
     from clue_ai.methods import make_method
+    from clue_ai.methods.base import check_model_folder
 
+    check_model_folder(out_dir)  # before the training, not after it
     params, preprocess_values = parse_settings(config_file, overrides)
     method = make_method(method_name, params)
     dataset = Dataset.open(dataset_path)
@@ -230,6 +228,8 @@ def evaluate_command(
     dataset = Dataset.open(dataset_path)
     pipeline = make_pipeline(dataset, cache_dir, weights_dir)
     mapping = ClassMap.parse(class_map) if class_map else None
+    if mapping is not None:
+        mapping.check_sources(method.classes_)
     check_classes(method.classes_, dataset.classes, mapping)  # before any episode is loaded
     same_data = dataset.fingerprint == training.get("dataset_fingerprint")
     if use_all or mapping is not None:
@@ -276,7 +276,7 @@ def evaluate_command(
 @click.option(
     "--gradcam",
     "gradcam_png",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OutputPath("file", (".png",)),
     help="Write the class activation map of one frame over that frame as a PNG (methods that explain).",
 )
 @click.option(

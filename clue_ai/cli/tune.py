@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import click
 
 from benchmark.settings import TuneSettings
-from clue_ai.cli.common import state
+from clue_ai.cli.common import OutputPath, state
 from clue_ai.cli.model import parse_settings
 from clue_ai.settings import cli_options, from_cli
 
@@ -16,7 +15,9 @@ from clue_ai.settings import cli_options, from_cli
 @click.command("tune")
 @cli_options(TuneSettings)
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Fixed parameter (not tuned).")
-@click.option("--export", type=click.Path(path_type=Path), default=None, help="Write the best parameters to YAML.")
+@click.option(
+    "--export", type=OutputPath("file", (".yaml", ".yml")), default=None, help="Write the best parameters to YAML."
+)
 def tune_command(overrides, export, **values) -> None:
     """Tune METHOD's search space on DATASET; each trial is an MLflow run nested under the study run."""
     from benchmark.runner import git_commit

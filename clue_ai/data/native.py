@@ -618,7 +618,8 @@ class Dataset:
         root = Path(path)
         file = root / DATASET_FILE
         if not root.is_dir():
-            raise DataError(Problem(f"dataset folder {root} does not exist"))
+            what = "is a file, not a dataset folder" if root.exists() else "does not exist"
+            raise DataError(Problem(f"dataset folder {root} {what}"))
         if not file.is_file():
             raise DataError(Problem(f"{root} has no {DATASET_FILE}: not a clue-ai dataset", file=DATASET_FILE))
         try:

@@ -52,6 +52,19 @@ MODEL_FORMAT = 3
 LEGACY_FORMATS = (1, 2)  # the fitted object was a pickle: refused, never read
 DESCRIPTION_FILE = "method.json"
 LEGACY_STATE_FILE = "state.pkl"
+
+
+def check_model_folder(folder: Path) -> None:
+    """Refuse a folder a model may not be saved into: a link, or one that holds files but no ``method.json`` (a
+    dataset, a report): a model goes into a new or empty folder, or replaces the model in a model folder."""
+    refuse_link(folder, "model folder")
+    if folder.is_dir() and any(folder.iterdir()) and not (folder / DESCRIPTION_FILE).is_file():
+        raise ConfigError(
+            f"{folder} holds files but no {DESCRIPTION_FILE}: it is not a model folder, and a model is saved only "
+            "into a new or empty folder or over another model"
+        )
+
+
 _BASE_ATTRIBUTES = frozenset({"params", "classes_", "preprocess_"})
 PROBABILITY_TOLERANCE = 1e-5
 
@@ -302,7 +315,7 @@ class Method(ABC):
         ``state.json``) to ``folder``: a model folder holds no code, so loading one runs none."""
         self._fitted_classes("save")
         folder = Path(folder)
-        refuse_link(folder, "model folder")
+        check_model_folder(folder)
         folder.mkdir(parents=True, exist_ok=True)
         description = {
             "format": MODEL_FORMAT,

@@ -96,6 +96,8 @@ def read_state(folder: Path) -> dict[str, Any]:
         raise ConfigError(f"{json_path}: invalid JSON ({error})") from None
     if not isinstance(encoded, dict):
         raise ConfigError(f"{json_path}: not a model state (expected a JSON object)")
+    if not zipfile.is_zipfile(arrays_path):  # np.load would read it as a pickle and suggest allow_pickle
+        raise ConfigError(f"{arrays_path}: not a NumPy .npz archive (damaged, or not written by clue-ai)")
     try:
         with np.load(arrays_path, allow_pickle=False) as archive:
             arrays = {name: archive[name] for name in archive.files}
