@@ -234,6 +234,10 @@ def collect(
     }
 
 
+TRACKING_STORES = ("sqlite", "file", "server", "postgresql", "mysql", "mssql", "databricks")
+"""The stores MLflow can keep runs in, as :func:`locations` names their kinds (a database URL's ``+driver`` aside)."""
+
+
 def problems(report: dict[str, Any], require_imagenet: bool = False, require_gpu: bool = False) -> list[str]:
     """What is broken, or missing of what was asked for: each a line for the user; empty when all is well."""
     found = [f"{row['backbone']}: {row['error']}" for row in report["backbones"] if row["weights"] == "error"]
@@ -251,4 +255,9 @@ def problems(report: dict[str, Any], require_imagenet: bool = False, require_gpu
     for name, check in report["services"].items():
         if check is not None and not check["reachable"]:
             found.append(f"{name.replace('_', ' ')} {check.get('url') or check['address']}: {check['detail']}")
+    tracking, data = report["locations"]["tracking"], report["locations"]["data"]
+    if tracking["kind"].split("+")[0] not in TRACKING_STORES:
+        found.append(f"tracking URI {tracking['uri']}: MLflow keeps no runs in a {tracking['kind']!r} store")
+    if data["exists"] and not Path(data["path"]).is_dir():
+        found.append(f"data folder {data['path']} is a file")
     return found

@@ -164,3 +164,40 @@ def test_optuna_logs_through_the_suites_logging(capsys):
         assert capsys.readouterr().err == ""
     finally:
         root.handlers[:], root.level = handlers, level
+
+
+def test_a_number_given_as_true_is_refused(small_dataset, tmp_path):
+    flag = ("--set", "n_components=true")
+    result = cli("train", str(small_dataset), "--method", "ipca-hmm", *flag, "--out", str(tmp_path / "m"))
+    assert failed(result, 1, "['n_components'] take numbers, not true/false")
+
+
+def test_identify_given_a_dataset_asks_for_one_of_its_episodes(small_dataset, tmp_path):
+    from clue_ai.methods import make_method
+    from clue_ai.testing import make_scene_dataset
+
+    method = make_method("ipca-hmm", {"audio_weight": 0.0, "n_components": 2, "covariance_type": "spherical"})
+    model = tmp_path / "model"
+    method.fit(make_scene_dataset(2, seed=0), _context()).save(model)
+    result = cli("identify", str(small_dataset), "--model", str(model))
+    assert failed(result, 1, "is a dataset, not one of its episodes: give DATASET/EPISODE")
+
+
+def _context():
+    from clue_ai.methods import MethodContext
+    from clue_ai.testing import PREPROCESS
+    from clue_ai.testing.scenes import CLASSES
+
+    return MethodContext(classes=list(CLASSES), preprocess=PREPROCESS)
+
+
+def test_a_labels_folder_is_called_a_folder(tmp_path):
+    (tmp_path / "ep1").mkdir()
+    result = cli("import", "folder", str(tmp_path), "--labels", str(tmp_path / "ep1"), "--out", str(tmp_path / "out"))
+    assert failed(result, 1, "a folder, not a CSV file")
+
+
+def test_doctor_names_a_tracking_scheme_and_a_data_folder_it_cannot_use(a_file):
+    result = cli("doctor", "--tracking-uri", "garbage://x", "--data-dir", str(a_file))
+    assert "problem: tracking URI garbage://x: MLflow keeps no runs in a 'garbage' store" in result.output
+    assert f"problem: data folder {a_file} is a file" in result.output

@@ -301,12 +301,15 @@ def identify_command(
     Inference only: the episode's dataset may list any classes (or other ones than the model's).
     """
     from clue_ai.data import Dataset
+    from clue_ai.data.native import DATASET_FILE
     from clue_ai.methods import Method
 
     if frame is not None and gradcam_png is None:
         raise ConfigError("--frame chooses the Grad-CAM frame: give --gradcam PNG too")
     method, description = Method.load(model_dir)
     episode_dir = episode_dir.resolve()
+    if (episode_dir / DATASET_FILE).is_file():
+        raise ConfigError(f"{episode_dir} is a dataset, not one of its episodes: give DATASET/EPISODE")
     dataset = Dataset.open(episode_dir.parent)
     episode = dataset.load(episode_dir.name)
     pipeline = make_pipeline(dataset, cache_dir, weights_dir)

@@ -299,7 +299,7 @@ def read_csv_table(
     for a missing file, a missing column or a short row. ``text`` reads from memory (e.g. a zip member)."""
     if text is None:
         if not path.is_file():
-            raise DataError(Problem("file is missing", file=str(path)))
+            raise DataError(Problem("a folder, not a CSV file" if path.is_dir() else "file is missing", file=str(path)))
         try:
             text = path.read_text(encoding="utf-8-sig")
         except (OSError, UnicodeDecodeError) as error:

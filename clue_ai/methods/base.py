@@ -456,6 +456,10 @@ def validate_params(
     valid = ", ".join(f"{n} ({t}, default {d!r})" for n, t, d, _ in describe_params(method.Params))
     if unknown:
         raise ConfigError(f"{method.name}: unknown parameter(s) {unknown}; valid parameters: {valid}")
+    fields = method.Params.model_fields
+    flags = sorted(n for n, v in values.items() if isinstance(v, bool) and fields[n].annotation in (int, float))
+    if flags:  # pydantic would take true as 1 (--set epochs=true: one epoch, silently)
+        raise ConfigError(f"{method.name}: {flags} take numbers, not true/false")
     try:
         return method.Params(**values)
     except ValidationError as error:
