@@ -12,8 +12,13 @@ from clue_ai.metrics import detection_scores
 
 
 def noise_key(p: float) -> str:
-    """The metric prefix of the scores at pixel-dropout level ``p``."""
+    """The metric prefix of the scores at pixel-dropout level ``p`` (levels are hundredths: spec validation)."""
     return f"noise_{p:.2f}"
+
+
+def noise_label(p: float) -> str:
+    """A noise table's row name for level ``p``: ``p = 0.2``, or ``p = 0.05`` where one decimal would round."""
+    return f"p = {p:.1f}" if abs(round(p, 1) - p) < 1e-9 else f"p = {p:.2f}"
 
 
 def detection_key(metric: str) -> str:

@@ -67,10 +67,14 @@ class Output(_Strict):
 
 
 def checked_noise_levels(levels: list[float]) -> list[float]:
-    """Test-time noise levels, distinct, in [0, 1], starting with 0 (the headline level)."""
-    bad = [p for p in levels if not 0 <= p <= 1]
+    """Test-time noise levels, distinct, in [0, 1], starting with 0 (the headline level), in hundredths: the
+    records key a level's scores by two decimals (:func:`benchmark.records.noise_key`), so 0.12 and 0.125 would
+    overwrite each other."""
+    bad = [p for p in levels if not 0 <= p <= 1 or abs(round(p, 2) - p) > 1e-9]
     if bad or not levels or levels[0] != 0 or len(set(levels)) != len(levels):
-        raise ValueError(f"noise levels must be distinct, in [0, 1] and start with 0 (the headline), got {levels}")
+        raise ValueError(
+            f"noise levels must be distinct hundredths in [0, 1] starting with 0 (the headline), got {levels}"
+        )
     return levels
 
 

@@ -46,14 +46,18 @@ from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
 from clue_ai.features import open_store
 from clue_ai.methods import get_method, validate_params
+from clue_ai.methods.errors import method_errors
 from clue_ai.pipeline import Pipeline
 from clue_ai.preprocess import PreprocessConfig
 from clue_ai.splits import dataset_split
 
 log = logging.getLogger("clue_ai.tune")
 # Optuna prints through its own stderr handler, past the CLI's logging set-up (and --quiet): through the root's
+# instead, and, like the other chatty libraries (clue_ai.cli.common.QUIET_LIBRARIES), only its errors (a failed
+# trial's traceback is the suite's to report, as one line)
 optuna.logging.disable_default_handler()
 optuna.logging.enable_propagation()
+optuna.logging.set_verbosity(optuna.logging.ERROR)
 DEFAULT_JOURNAL = "optuna-journal.log"
 HEARTBEAT_S = 60  # an RDB trial whose worker has not beaten for GRACE_S is marked failed by the next worker
 GRACE_S = 180
@@ -143,8 +147,9 @@ def cross_validated_f1(
                 raise optuna.TrialPruned(f"pruned at epoch {step} (value {value:.3f})")
 
         method = method_cls(params)
-        pipeline.fit(method, fit_eps, settings.seed, val_eps, report if trial is not None and k == 0 else None)
-        (evaluation,) = pipeline.evaluate(method, val_eps, settings.seed)
+        with method_errors(method, keep=(optuna.TrialPruned,)):  # a plugin's bug: one line naming its code
+            pipeline.fit(method, fit_eps, settings.seed, val_eps, report if trial is not None and k == 0 else None)
+            (evaluation,) = pipeline.evaluate(method, val_eps, settings.seed)
         scores.append(evaluation.scores.f1)
     return float(np.mean(scores)), scores
 
@@ -223,26 +228,18 @@ def best_overrides(study: optuna.Study, overrides: Mapping[str, Any]) -> dict[st
     return {**study.best_trial.params, **overrides}
 
 
-def export_best(study: optuna.Study, overrides: Mapping[str, Any], path: Path) -> dict[str, Any]:
-    """Write the best parameters as a flat YAML of overrides (``clue-ai train --config`` / a spec's ``params_file``)."""
-    best = best_overrides(study, overrides)
+def export_best(
+    study: optuna.Study, overrides: Mapping[str, Any], path: Path, preprocess: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """Write the best parameters as a flat YAML of overrides, with the study's fixed ``preprocess:`` settings beside
+    them: what ``clue-ai train --config`` reads, so a model trained from it sees the data as the trials did."""
+    best = best_overrides(study, overrides) | ({"preprocess": dict(preprocess)} if preprocess else {})
     header = (
         f"# best of study {study.study_name!r} ({study.user_attrs.get('method')}), trial {study.best_trial.number}, "
         f"cross-validated weighted F1 {study.best_value:.4f}\n"
     )
     path.write_text(header + yaml.safe_dump(best, sort_keys=True))
     return best
-
-
-def load_overrides(path: Path) -> dict[str, Any]:
-    """Read an exported overrides file back."""
-    try:
-        values = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as error:
-        raise ConfigError(f"{path}: cannot read parameter overrides ({error})") from None
-    if not isinstance(values, dict):
-        raise ConfigError(f"{path}: must be a mapping of parameter names to values")
-    return values
 
 
 def describe(study: optuna.Study) -> dict[str, Any]:
@@ -263,7 +260,6 @@ __all__ = [
     "cross_validated_f1",
     "describe",
     "export_best",
-    "load_overrides",
     "open_storage",
     "training_split",
     "tune",

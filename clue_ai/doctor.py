@@ -255,9 +255,10 @@ def problems(report: dict[str, Any], require_imagenet: bool = False, require_gpu
     for name, check in report["services"].items():
         if check is not None and not check["reachable"]:
             found.append(f"{name.replace('_', ' ')} {check.get('url') or check['address']}: {check['detail']}")
-    tracking, data = report["locations"]["tracking"], report["locations"]["data"]
-    if tracking["kind"].split("+")[0] not in TRACKING_STORES:
-        found.append(f"tracking URI {tracking['uri']}: MLflow keeps no runs in a {tracking['kind']!r} store")
-    if data["exists"] and not Path(data["path"]).is_dir():
-        found.append(f"data folder {data['path']} is a file")
+    if "locations" in report:  # a report of some sections only (a plugin check) has none
+        tracking, data = report["locations"]["tracking"], report["locations"]["data"]
+        if tracking["kind"].split("+")[0] not in TRACKING_STORES:
+            found.append(f"tracking URI {tracking['uri']}: MLflow keeps no runs in a {tracking['kind']!r} store")
+        if data["exists"] and not Path(data["path"]).is_dir():
+            found.append(f"data folder {data['path']} is a file")
     return found

@@ -130,6 +130,19 @@ def test_train_reports_bad_settings_as_errors(workspace, args, message):
     assert result.exit_code == 1 and message in result.stderr and "Traceback" not in result.stderr
 
 
+def test_identify_with_a_model_that_sees_no_frames_explains_nothing_and_says_why(workspace):
+    root, dataset, _ = workspace
+    flags = ("--set", "modalities=[audio]", "--set", "epochs=1", "--out", str(root / "audio"))
+    trained = cli("-q", "train", str(dataset), *SETTINGS, *flags, features=str(root / "fs"))
+    assert trained.exit_code == 0, trained.output
+    episode, model = str(dataset / "loc-0"), ("--model", str(root / "audio"))
+    result = cli("identify", episode, *model, "--json", features=str(root / "fs"))
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["frames"] is None
+    asked = cli("identify", episode, *model, "--gradcam", str(root / "cam.png"), features=str(root / "fs"))
+    assert asked.exit_code == 1 and "as configured, cannot explain its decisions" in asked.stderr
+
+
 def test_identify_errors(workspace):
     root, dataset, _ = workspace
     model = ("--model", str(root / "model"))

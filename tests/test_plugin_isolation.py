@@ -147,6 +147,17 @@ def test_an_error_in_plugin_code_is_one_line_naming_the_method_file_and_line(sit
     assert debug.stderr.strip().splitlines()[-1].startswith(f"error: method 'typo' failed at {where}")
 
 
+def test_tune_names_the_method_file_and_line_of_a_failing_plugin(site, tmp_path):
+    install(site, "typo-plugin", "typo_plugin", "typo", field="temprature")
+    scenes = write_dataset(tmp_path / "scenes", make_scene_dataset(3, seed=0), CLASSES)  # 2 a class in 2 folds
+    result = cli("tune", "--method", "typo", "--dataset", str(scenes), "--n-trials", "1", "--folds", "2",
+                 "--storage", str(tmp_path / "journal.log"), "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}",
+                 "--cache-dir", str(tmp_path / "fs"), *PREPROCESS)  # fmt: skip
+    assert result.exit_code == 1 and "Traceback" not in result.stderr
+    where = f"{site / 'typo_plugin.py'}:{TYPO_LINE}"
+    assert result.stderr.strip().splitlines()[-1].startswith(f"error: method 'typo' failed at {where} (in _fit)")
+
+
 def test_method_errors_locates_the_plugins_exception_and_lets_kept_and_suite_errors_through(site):
     install(site, "typo-plugin", "typo_plugin", "typo", field="temprature")
     method, train = get_method("typo")(), make_scene_dataset(1, seed=0)

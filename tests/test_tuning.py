@@ -15,8 +15,9 @@ from click.testing import CliRunner
 from mlflow.tracking import MlflowClient
 
 from benchmark.settings import TuneSettings
-from benchmark.tuning import FixedAware, cross_validated_f1, load_overrides, open_storage, training_split, tune
+from benchmark.tuning import FixedAware, cross_validated_f1, open_storage, training_split, tune
 from clue_ai.cli import main
+from clue_ai.cli.model import parse_settings
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
 from clue_ai.methods import get_method, validate_params
@@ -89,16 +90,17 @@ def test_study_completes_logs_to_mlflow_and_exports(gripper_dataset, tmp_path, m
     summary = json.loads(result.stdout)  # stdout holds the JSON summary and nothing else
     assert summary["trials"] == 3 and summary["complete"] + summary.get("pruned", 0) == 3
 
-    best = load_overrides(export)
+    best, preprocess = parse_settings(export, ())  # as `clue-ai train --config` reads it
     assert {k: best[k] for k in FAST} == {**FAST, "modalities": FAST["modalities"]}
-    assert set(summary["best_params"]) <= set(best)
+    assert set(summary["best_params"]) <= set(best) and preprocess == {"window_s": 3.0}  # the trials' preprocessing
     validate_params(get_method("clue-ai"), best)  # what `clue-ai train --config` and a spec accept
     trained = CliRunner().invoke(
         main,
-        ["--quiet", "train", str(gripper_dataset), "--config", str(export), "--set", "preprocess.window_s=3.0",
+        ["--quiet", "train", str(gripper_dataset), "--config", str(export),
          "--out", str(tmp_path / "model"), "--cache-dir", str(tmp_path / "cache")],
     )  # fmt: skip
     assert trained.exit_code == 0, trained.output
+    assert json.loads((tmp_path / "model" / "method.json").read_text())["preprocess"]["window_s"] == 3.0
 
     client = MlflowClient(mlflow_server)
     experiment = client.get_experiment_by_name("tune-small")
@@ -166,4 +168,4 @@ def test_bad_settings_fail_before_any_trial(gripper_dataset, tmp_path):
         tune(settings_for(gripper_dataset, tmp_path, method="nope"))
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump([1, 2]))
     with pytest.raises(ConfigError, match="must be a mapping"):
-        load_overrides(tmp_path / "bad.yaml")
+        parse_settings(tmp_path / "bad.yaml", ())

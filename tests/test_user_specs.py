@@ -177,3 +177,21 @@ def test_the_options_choose_the_executor(settings, kind, capacity):
     executor = run_executor(BenchOptions(**settings))
     assert isinstance(executor, kind) and executor.capacity == capacity
     executor.close()  # nothing was started: nothing to stop
+
+
+@pytest.mark.parametrize(
+    ("levels", "accepted"),
+    [([0.0, 0.05, 0.1], True), ([0.0, 0.12, 0.125], False), ([0.1, 0.2], False), ([0.0, 0.2, 0.2], False)],
+)
+def test_noise_levels_are_distinct_hundredths_from_0_and_their_rows_are_named_exactly(levels, accepted):
+    """0.12 and 0.125 would share their MLflow metrics (``noise_0.12``), and 0.05 read "p = 0.1" in its table."""
+    from benchmark.records import noise_key, noise_label
+    from benchmark.spec import checked_noise_levels
+
+    if not accepted:
+        with pytest.raises(ValueError, match="distinct hundredths"):
+            checked_noise_levels(levels)
+        return
+    assert checked_noise_levels(levels) == levels
+    assert [noise_label(p) for p in levels] == ["p = 0.0", "p = 0.05", "p = 0.1"]
+    assert len({noise_key(p) for p in levels}) == 3

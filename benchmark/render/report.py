@@ -28,6 +28,7 @@ from benchmark.records import (
     detection_key,
     detection_metrics,
     noise_key,
+    noise_label,
     recorded_classes,
     recurring_seconds,
     run_seconds,
@@ -345,7 +346,7 @@ def _render_noise(rec: _Recorded, output: Output, labels: list[str]) -> str:
         values = _aggregate(rec.grouped[label], [f"{noise_key(p)}/f1" for p in levels])
         if not values:
             continue
-        names = [f"p = {p:.1f}" for p in levels]
+        names = [noise_label(p) for p in levels]
         by_level = {n: rec.predictions(label, p) for n, p in zip(names, levels, strict=True)}
         if clean is None:  # the first drawn variant's noise-free predictions give chance
             clean = by_level[names[0]]

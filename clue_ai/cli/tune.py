@@ -29,5 +29,5 @@ def tune_command(overrides, export, **values) -> None:
     summary = describe(result)
     if export is not None:
         summary["exported"] = str(export)
-        export_best(result, params, export)
+        export_best(result, params, export, preprocess)
     state().out.print(json.dumps(summary, indent=2, default=str), markup=False)

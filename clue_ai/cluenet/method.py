@@ -309,6 +309,10 @@ class ClueAI(Method):
         proba, _ = predict(self.network.to(ctx.device), self._inputs(episodes, ctx), self.params.batch_size, ctx.device)
         return proba
 
+    def can_explain(self) -> bool:
+        """Only a model that sees frames has frames to weigh and a class activation map to draw."""
+        return "frames" in self.params.modalities
+
     def _explain(self, episode: Episode, ctx: MethodContext, frame: int | None, target: str | None) -> Explanation:
         """Attention per sampled frame and Grad-CAM of one frame's backbone map through the whole model.
 
@@ -317,8 +321,6 @@ class ClueAI(Method):
         """
         from clue_ai.cluenet.gradcam import gradcam  # grad-cam is imported only by those who explain
 
-        if "frames" not in self.params.modalities:
-            raise ConfigError("clue-ai: an explanation needs the visual stream, which this model does not use")
         net = self.network.to(ctx.device)
         inputs = self._inputs([episode], ctx)
         proba, attention = predict(net, inputs, 1, ctx.device)

@@ -211,10 +211,10 @@ class Method(ABC):
         ``_fit_together``): only then is it worth a benchmark's grouping seeds."""
         return cls._fit_together.__func__ is not Method._fit_together.__func__
 
-    @classmethod
-    def can_explain(cls) -> bool:
-        """Whether the method gives an :class:`Explanation` (it overrides ``_explain``)."""
-        return cls._explain is not Method._explain
+    def can_explain(self) -> bool:
+        """Whether this configured method gives an :class:`Explanation` (its class overrides ``_explain``; a
+        subclass whose configurations differ, CLUE-AI without its visual stream, says so here too)."""
+        return type(self)._explain is not Method._explain
 
     def explain(
         self, episode: Episode, ctx: MethodContext, frame: int | None = None, target: str | None = None
@@ -222,7 +222,10 @@ class Method(ABC):
         """Frame weights and a class activation map for ``episode`` (``frame``: an index into its frames)."""
         classes = self._fitted_classes("explain")
         if not self.can_explain():
-            raise ConfigError(f"method {self.name!r} cannot explain its decisions (it has no class activation maps)")
+            raise ConfigError(
+                f"method {self.name!r}, as configured, cannot explain its decisions (no frames weighed, no class "
+                "activation map)"
+            )
         if target is not None and target not in classes:
             raise ConfigError(f"unknown class {target!r}; the model's classes are {classes}")
         self._check([episode])
@@ -457,7 +460,8 @@ def validate_params(
     if unknown:
         raise ConfigError(f"{method.name}: unknown parameter(s) {unknown}; valid parameters: {valid}")
     fields = method.Params.model_fields
-    flags = sorted(n for n, v in values.items() if isinstance(v, bool) and fields[n].annotation in (int, float))
+    numeric = {n for n, f in fields.items() if {int, float} & {f.annotation, *get_args(f.annotation)}}
+    flags = sorted(n for n, v in values.items() if isinstance(v, bool) and n in numeric)
     if flags:  # pydantic would take true as 1 (--set epochs=true: one epoch, silently)
         raise ConfigError(f"{method.name}: {flags} take numbers, not true/false")
     try:
