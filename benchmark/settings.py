@@ -19,7 +19,7 @@ from clue_ai.settings import DEFAULT_ARTIFACTS, DEFAULT_DB, Resources, resolve_t
 class BenchOptions(Resources):
     """Where the runner reads and writes, and how it executes."""
 
-    profile: str = setting("quick", help="quick, paper, or a profile YAML file.")
+    profile: str = setting("quick", help="quick, standard, paper, or a profile YAML file.")
     workers: int = setting(1, help="Runs executed in parallel (processes).", type=click.IntRange(min=1))
     data_dir: Path = setting(Path("data"), help="Where the profile's datasets live.", type=click.Path(path_type=Path))
     allow_random_weights: bool = setting(

@@ -3,10 +3,10 @@
 A spec (:class:`ExperimentSpec`, one YAML file: the suite's under ``benchmark/specs/``, or any file
 anywhere) names its dataset, seeds, split, the variants it compares (a registered method plus
 parameter overrides), the test-time noise levels and the outputs to render. A *profile* scales it:
-``paper`` (10 seeds, 40 epochs, the 249-episode dataset) or ``quick`` (minutes on a laptop CPU); see
-``benchmark/profiles.yaml``. A variant's parameters are the spec's, then the profile's for its method,
-then its own (:func:`merged_params`, the one place that order is written). Turning a spec into runs
-is :mod:`benchmark.plan`'s job.
+``quick`` (minutes on a laptop CPU), ``standard`` (the paper's n = 500 a row on a CPU) or ``paper`` (10 seeds,
+40 epochs, the 249-episode dataset, for a GPU); see ``benchmark/profiles.yaml``. A variant's parameters are
+the spec's, then the profile's for its method, then its own (:func:`merged_params`, the one place that order
+is written). Turning a spec into runs is :mod:`benchmark.plan`'s job.
 """
 
 from __future__ import annotations
@@ -268,15 +268,6 @@ def _format_errors(error: ValidationError, file: str) -> list[str]:
     return [f"{file}: {'.'.join(map(str, e['loc'])) or '(top level)'}: {e['msg']}" for e in error.errors()]
 
 
-def load_profiles(path: Path = PROFILES_FILE) -> dict[str, Profile]:
-    """Every profile of ``path`` (the suite's ``profiles.yaml``), by name."""
-    raw = read_yaml(path, "profiles file") or {}
-    try:
-        return {name: Profile(**body).located(f"profile {name!r} of {path}") for name, body in raw.items()}
-    except ValidationError as error:
-        raise ConfigError("\n".join(_format_errors(error, str(path)))) from None
-
-
 def load_profile(name_or_path: str, overrides: Sequence[str] = ()) -> Profile:
     """One of the suite's profiles by name, or a YAML file holding one profile's fields, with ``overrides``
     (``KEY=VALUE``, dotted keys into the profile's fields, YAML values: :func:`apply_overrides`)."""
@@ -411,7 +402,6 @@ __all__ = [
     "Profile",
     "Variant",
     "load_profile",
-    "load_profiles",
     "load_spec",
     "merged_params",
     "resolve_spec_path",

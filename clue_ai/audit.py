@@ -64,7 +64,7 @@ PRETRAINED_BACKBONE = {"name": "efficientnet_lite0", "pooling": "avg", "pretrain
 
 @dataclass(frozen=True)
 class ProbeSpec:
-    name: str  # family: process | task | proprio | audio | vision
+    name: str  # family: process | task | proprio | audio | vision | depth
     model: str  # logreg | forest | pca-logreg
     description: str
     features: str = ""  # which features (FEATURES key); the family's own by default

@@ -88,10 +88,8 @@ class ClassMap:
         return target
 
     def apply(self, proba: np.ndarray, model_classes: Sequence[str], targets: Sequence[str]) -> np.ndarray:
-        """Probabilities over ``targets``: each the sum of the model classes that map to it."""
-        unknown = sorted({self.target(c) for c in model_classes} - set(targets))
-        if unknown:
-            raise ConfigError(f"class map targets {unknown} are not classes of the test data {list(targets)}")
+        """Probabilities over ``targets``: each the sum of the model classes that map to it (every target one of
+        ``targets``: :func:`check_classes`, before the episodes are read)."""
         out = np.zeros((len(proba), len(targets)))
         for k, model_class in enumerate(model_classes):
             out[:, list(targets).index(self.target(model_class))] += proba[:, k]
@@ -172,12 +170,6 @@ class RunResult:
     test_ids: list[str]
     fit: FitTiming
     evaluations: list[Evaluation] = field(default_factory=list)
-
-    def at(self, noise_p: float) -> Evaluation:
-        for evaluation in self.evaluations:
-            if evaluation.noise_p == noise_p:
-                return evaluation
-        raise KeyError(f"no evaluation at noise level {noise_p}")
 
 
 class Pipeline:

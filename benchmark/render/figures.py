@@ -39,13 +39,6 @@ def _draw_confusion(ax, matrix: np.ndarray, classes: Sequence[str], title: str) 
             )
 
 
-def confusion_png(matrix: np.ndarray, classes: Sequence[str], title: str) -> bytes:
-    """One row-normalised confusion matrix."""
-    fig, ax = plt.subplots(figsize=(4.6, 4.2))
-    _draw_confusion(ax, np.asarray(matrix), classes, title)
-    return _png(fig)
-
-
 def confusion_grid_png(matrices: Mapping[str, np.ndarray], classes: Sequence[str]) -> bytes:
     """Mean normalised confusion matrices side by side, one per variant (the paper's Fig. 7)."""
     n = len(matrices)

@@ -6,7 +6,8 @@ each spec's experiment under the profile. A variant's runs are those of its most
 configuration (the ``variant_hash`` tag: an older configuration of the same label, e.g. before a
 dataset or weights change, is ignored and counted in the index), one per seed. It aggregates
 metrics over seeds and downloads the artifacts it plots (confusion matrices, Grad-CAM maps).
-Rendering the same recorded runs twice gives identical files.
+Rendering the same recorded runs twice gives identical tables and figures (the index and ``report.json``
+also say when they were generated).
 """
 
 from __future__ import annotations

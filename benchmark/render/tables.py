@@ -57,10 +57,6 @@ class Table:
     failure_share: float = float("nan")  # a detection table's: the failures' share of the pooled test episodes
 
     @property
-    def complete(self) -> bool:
-        return all(r.seeds == r.expected_seeds for r in self.rows)
-
-    @property
     def headline(self) -> str:
         """The metric whose paired comparison the columns print (and the note under the table words)."""
         if self.normal_class is None:

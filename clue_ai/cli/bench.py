@@ -106,7 +106,7 @@ def bench_group() -> None:
 @click.option(
     "--profile",
     default=None,
-    help="Also check every variant's parameters as this profile (quick, paper, or a YAML file) merges them.",
+    help="Also check every variant's parameters as this profile (quick, standard, paper, or a YAML file) merges them.",
 )
 def validate(specs: tuple[str, ...], profile: str | None) -> None:
     """Check SPEC files (anywhere, or names of the suite's specs) and list every error."""

@@ -261,7 +261,8 @@ def evaluate_command(
         }
         state().out.print(json.dumps(result, indent=2), markup=False)
     else:
-        print_scores(evaluation.scores, evaluation.classes, f"{'all' if use_all else 'test'} ({len(ids)} episodes)")
+        scored = "all" if use_all or mapping else "test"
+        print_scores(evaluation.scores, evaluation.classes, f"{scored} ({len(ids)} episodes)")
 
 
 @click.command("identify")

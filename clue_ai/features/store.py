@@ -7,8 +7,8 @@ Layout::
     ROOT/mfcc/<context hash>/<episode>.npz         float32 [n_mfcc, F]
 
 A visual entry is keyed by (dataset fingerprint, episode id, frame index, backbone, pooling,
-weights identity, resolved precision, crop box, image size, test-time transform): frame sampling (rate, cap) is not
-part of the key, so changing ``max_frames`` reuses every frame already extracted. The dataset
+weights identity, resolved precision, trunk mode, crop box, image size, test-time transform): frame sampling
+(rate, cap) is not part of the key, so changing ``max_frames`` reuses every frame already extracted. The dataset
 fingerprint is the episode's own (``Episode.dataset_fingerprint``, set when it is loaded), so
 episodes of several datasets can share a call. Without one (episodes built in memory) a frame is
 keyed by the SHA-256 of its raw pixels instead, which is just as safe. The transform is the

@@ -35,6 +35,7 @@ from clue_ai.importers.common import (
     Job,
     LabelRow,
     LazyImages,
+    downmix,
     episode_id,
     place_audio,
     read_labels_csv,
@@ -320,8 +321,7 @@ def decode_audio(payload: bytes, rate: int, fmt: str, channels: int, where: str)
         samples = values.astype(np.float32)
     if not len(samples):
         raise DataError(Problem("audio topic holds no samples", file=where))
-    mono = samples.mean(axis=1).astype(np.float32)
-    note = f"{samples.shape[1]}-channel audio downmixed to mono (channel mean)" if samples.shape[1] > 1 else None
+    mono, note = downmix(samples, where)
     return mono, int(rate), note
 
 

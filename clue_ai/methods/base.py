@@ -138,10 +138,6 @@ class Method(ABC):
         """The streams this configured method reads (checked on every episode it is handed)."""
         return tuple(getattr(self.params, "modalities", ()))
 
-    @property
-    def is_fitted(self) -> bool:
-        return self.classes_ is not None
-
     # -- the template ---------------------------------------------------------------------------
 
     def fit(self, train: Sequence[Episode], ctx: MethodContext) -> Method:
