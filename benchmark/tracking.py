@@ -33,6 +33,7 @@ from mlflow.utils.mlflow_tags import MLFLOW_PARENT_RUN_ID, MLFLOW_RUN_NAME
 from benchmark.claims import Claims
 from benchmark.settings import DEFAULT_ARTIFACTS, DEFAULT_DB, resolve_tracking_uri  # noqa: F401 (re-exported)
 from clue_ai.errors import ConfigError
+from clue_ai.settings import sqlite_path
 
 # The suite shows its own progress, and its stdout carries results (JSON with --json): MLflow's download
 # bars and "View run at" links would be mixed into it.
@@ -84,13 +85,6 @@ def database_lock(url: str) -> Iterator[None]:
             engine.dispose()
     else:
         yield
-
-
-def sqlite_path(url: str) -> Path | None:
-    """The database file of a ``sqlite:///`` URL; None for any other store (or an in-memory database)."""
-    if not url.startswith("sqlite:///") or url.removeprefix("sqlite:///") in ("", ":memory:"):
-        return None
-    return Path(url.removeprefix("sqlite:///")).resolve()
 
 
 def flatten(values: Mapping[str, Any], prefix: str = "") -> dict[str, str]:

@@ -135,14 +135,13 @@ def _location(path: Path, **extra: Any) -> dict[str, Any]:
 def locations(features_dir: Path | None, data_dir: Path, tracking_uri: str | None) -> dict[str, Any]:
     """Where the suite reads and writes by default (or as given), with sizes."""
     from clue_ai.features.store import default_cache_dir
-    from clue_ai.settings import DEFAULT_ARTIFACTS, resolve_tracking_uri
+    from clue_ai.settings import DEFAULT_ARTIFACTS, resolve_tracking_uri, sqlite_path
 
     features = features_dir or default_cache_dir()
     source = "given" if features_dir else ("$CLUE_AI_CACHE" if os.environ.get("CLUE_AI_CACHE") else "default")
     uri = resolve_tracking_uri(tracking_uri)
     scheme = urlsplit(uri).scheme
-    if uri.startswith("sqlite:///"):
-        database = Path(uri.removeprefix("sqlite:///"))
+    if (database := sqlite_path(uri)) is not None:
         artifacts = _location(database.parent / DEFAULT_ARTIFACTS)
         tracking = {"uri": uri, "kind": "sqlite", **_location(database), "artifacts": artifacts}
     elif scheme in ("", "file"):  # MLflow's file store: a folder

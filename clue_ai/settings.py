@@ -29,6 +29,13 @@ def resolve_tracking_uri(uri: str | None, workdir: Path | str = ".") -> str:
     return f"sqlite:///{(Path(workdir) / DEFAULT_DB).resolve()}"
 
 
+def sqlite_path(url: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URL; None for any other store (or an in-memory database)."""
+    if not url.startswith("sqlite:///") or url.removeprefix("sqlite:///") in ("", ":memory:"):
+        return None
+    return Path(url.removeprefix("sqlite:///")).resolve()
+
+
 def default_cache_dir() -> Path:
     """``$CLUE_AI_CACHE`` or ``./cache/features``."""
     return Path(os.environ.get("CLUE_AI_CACHE") or Path("cache") / "features")
