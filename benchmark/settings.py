@@ -87,7 +87,7 @@ class TuneSettings(Resources):
     study: str | None = setting(None, help="Study name (default METHOD-seedSEED); an existing study continues.")
     seed: int = setting(0, help="Split seed; the test split is never used.")
     sampler_seed: int | None = setting(
-        None, help="This process's TPE sampler seed (default: a fresh random one, recorded on each trial)."
+        None, help="This process's TPE sampler seed (default: a fresh random one, recorded on each trial).", type=int
     )
     folds: int = setting(3, help="Stratified CV folds inside the training split.", type=click.IntRange(min=2))
     test_size: float = 0.2

@@ -42,6 +42,7 @@ from sklearn.model_selection import StratifiedKFold
 
 from benchmark.settings import TuneSettings
 from benchmark.tracking import RunStore, database_lock, resolve_tracking_uri
+from clue_ai import atomic
 from clue_ai.data import Dataset
 from clue_ai.errors import ConfigError
 from clue_ai.features import open_store
@@ -238,7 +239,7 @@ def export_best(
         f"# best of study {study.study_name!r} ({study.user_attrs.get('method')}), trial {study.best_trial.number}, "
         f"cross-validated weighted F1 {study.best_value:.4f}\n"
     )
-    path.write_text(header + yaml.safe_dump(best, sort_keys=True))
+    atomic.write_text(path, header + yaml.safe_dump(best, sort_keys=True))
     return best
 
 

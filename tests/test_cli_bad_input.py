@@ -66,9 +66,10 @@ def test_a_required_option_is_required():
         ["tune", "--method", "ipca-hmm", "--dataset", "ds", "--n-trials", "0"],
         ["tune", "--method", "ipca-hmm", "--dataset", "ds", "--timeout", "-5"],
         ["doctor", "--timeout", "-1"],
+        ["tune", "--method", "ipca-hmm", "--dataset", "ds", "--sampler-seed", "seven"],  # reached TPE as a string
     ],
 )
-def test_counts_and_durations_must_be_positive(args):
+def test_counts_durations_and_seeds_are_numbers_and_positive(args):
     assert failed(cli(*args), 2, "Invalid value for '--")
 
 

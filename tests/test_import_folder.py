@@ -170,6 +170,32 @@ def test_a_staging_folder_clue_ai_did_not_make_is_not_cleared(recordings, tmp_pa
     assert (stage / "precious.txt").read_text() == "someone's" and not (tmp_path / "ds").exists()
 
 
+def test_an_append_killed_while_the_replaced_dataset_is_deleted_leaves_it_to_the_next_import(
+    recordings, tmp_path, monkeypatch
+):
+    import shutil
+
+    from clue_ai.importers import staging
+
+    out = tmp_path / "ds"
+    execute(plan_folder(recordings, fps=5.0), out)
+    for name in ("trial-13", "trial-23"):  # two more recordings, appended one at a time
+        shutil.copytree(recordings / "trial-03", tmp_path / name / name)
+        (tmp_path / name / "labels.csv").write_text(f"episode,label\n{name},SAFE\n")
+    real = shutil.rmtree
+
+    def killed(path, *args, **kwargs):  # the process dies as the swapped-out dataset is being deleted
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(staging.shutil, "rmtree", killed)
+    with pytest.raises(KeyboardInterrupt):
+        execute(plan_folder(tmp_path / "trial-13", fps=5.0), out, append=True)
+    monkeypatch.setattr(staging.shutil, "rmtree", real)
+    assert len(Dataset.open(out)) == 4 and Dataset.open(out).check() == []  # the appended dataset took its place
+    again = execute(plan_folder(tmp_path / "trial-23", fps=5.0), out, append=True)
+    assert any("left by an interrupted import" in note for note in again.dataset_notes) and len(Dataset.open(out)) == 5
+
+
 def test_a_truncated_jpeg_frame_is_refused_naming_it(recordings, tmp_path):
     frame = recordings / "trial-03" / "frames" / "f2.jpg"
     frame.write_bytes(frame.read_bytes()[: frame.stat().st_size // 2])

@@ -118,6 +118,38 @@ def test_a_saved_baseline_is_data_and_reloads_exactly(tmp_path):
     np.testing.assert_array_equal(loaded.predict_proba(test, ctx), method.predict_proba(test, ctx))
 
 
+def test_a_save_cut_short_leaves_the_previous_model_whole_and_the_next_save_goes_through(tmp_path, monkeypatch):
+    import clue_ai.methods.base as base
+
+    method, test, ctx = _fitted_hmm()
+    folder = method.save(tmp_path / "model")
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
+    other = IPCAHMM_other()
+
+    def killed(path, data):  # dies after the new state, before the new description
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(base, "write_json", killed)
+    with pytest.raises(KeyboardInterrupt):
+        other.save(folder)
+    monkeypatch.undo()
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before  # not the new weights under the old name
+    other.save(folder)  # the interrupted save's staging folder is its own: cleared, not refused
+    loaded, _ = Method.load(folder)
+    np.testing.assert_array_equal(loaded.predict_proba(test, ctx), other.predict_proba(test, ctx))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model"]
+
+
+def IPCAHMM_other() -> Method:
+    """Another fitted model than :func:`_fitted_hmm`'s (other training episodes)."""
+    from baselines.ipca_hmm import IPCAHMM
+    from clue_ai.testing import PREPROCESS
+
+    ctx = MethodContext(classes=list(CLASSES), preprocess=PREPROCESS)
+    params = {"audio_weight": 0.0, "n_components": 4, "covariance_type": "spherical"}
+    return IPCAHMM(params).fit(make_scene_dataset(2, seed=50), ctx)
+
+
 def test_saving_into_a_symlinked_folder_is_refused(tmp_path):
     method, _, _ = _fitted_hmm()
     elsewhere = tmp_path / "elsewhere"

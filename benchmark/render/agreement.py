@@ -49,6 +49,7 @@ from benchmark.render.readback import (
     side_by_side,
 )
 from benchmark.render.stats import ALPHA, holm
+from clue_ai import atomic
 from clue_ai.errors import ConfigError
 
 AGREEMENTS = ("replicated", "contradicted", "A only", "B only", "neither", "not comparable")
@@ -238,7 +239,7 @@ def write_comparison(a: Path, b: Path, out: Path | None, pool: bool = False) -> 
     text = to_markdown(comparison, report_identity(a), report_identity(b), rows)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text, encoding="utf-8")
+        atomic.write_text(out, text)
         comparison.to_csv(out.with_suffix(".csv"), index=False, float_format="%.4f")
         rows.to_csv(out.with_name(f"{out.stem}-rows.csv"), index=False, float_format="%.4f")
     return text

@@ -35,6 +35,7 @@ from benchmark.render.readback import (
     report_identity,
 )
 from benchmark.render.stats import ALPHA, holm, minimum_detectable_effect
+from clue_ai import atomic
 from clue_ai.errors import ConfigError
 
 MIN_DRAWS = 2  # a comparison one draw alone tested is that draw's result, not a pooled one
@@ -175,6 +176,6 @@ def write_pooled(folders: Sequence[Path], out: Path | None) -> str:
     text = to_markdown(pooled, [report_identity(folder) for folder in folders])
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text, encoding="utf-8")
+        atomic.write_text(out, text)
         pooled.to_csv(out.with_suffix(".csv"), index=False, float_format="%.4f")
     return text

@@ -61,6 +61,7 @@ from benchmark.render.tables import (
 )
 from benchmark.spec import ExperimentSpec, Output
 from benchmark.tracking import RunStore
+from clue_ai import atomic
 from clue_ai.errors import ConfigError
 from clue_ai.metrics import MeanStd, aggregate, mean_confusion
 
@@ -131,10 +132,7 @@ def _paper_row(paper: dict[str, Any], output: Output, label: str) -> dict[str, t
 
 def _write(path: Path, content: bytes | str, report: SpecReport) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    if isinstance(content, str):
-        path.write_text(content)
-    else:
-        path.write_bytes(content)
+    atomic.write_bytes(path, content.encode("utf-8") if isinstance(content, str) else content)
     report.files.append(path)
 
 
@@ -524,7 +522,7 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
         lines.append("")
     path = out / "README.md"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines))
+    atomic.write_text(path, "\n".join(lines))
     summary = {
         "profile": profile,
         "commit": commit,
@@ -540,7 +538,7 @@ def render_index(reports: Sequence[SpecReport], out: Path, profile: str, commit:
             r.spec.name: {k: round(v, 2) for k, v in r.run_seconds.items()} for r in reports if r.run_seconds
         },
     }
-    (out / "report.json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic.write_text(out / "report.json", json.dumps(summary, indent=2) + "\n")
     return path
 
 
@@ -580,6 +578,8 @@ def render_reproduction(
             f"{tracking_uri} has no finished runs of profile {profile!r} for {', '.join(recorded)}{hint}: nothing "
             f"rendered, nothing in {out} replaced"
         )
+    for index in (out / "README.md", out / "report.json"):  # written last: a render cut short leaves no index
+        index.unlink(missing_ok=True)
     paper = load_paper()
     reports = []
     for spec in specs:

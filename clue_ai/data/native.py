@@ -42,6 +42,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, ValidationError, field_validator
 from scipy.io import wavfile
 
+from clue_ai import atomic
 from clue_ai.data import images, manifest
 from clue_ai.data.episode import MODALITIES, Episode
 from clue_ai.data.validate import episode_problems, label_message
@@ -299,12 +300,6 @@ def _json_value(value: Any) -> Any:
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _write_times_csv(path: Path, header: list[str], columns: list[np.ndarray], formats: list[str]) -> None:
     with path.open("w", newline="") as handle:
         writer = csv.writer(handle)
@@ -495,7 +490,7 @@ def remove_partials(root: Path) -> None:
 
 
 def write_info(root: Path, info: DatasetInfo) -> None:
-    _atomic_write_text(root / DATASET_FILE, yaml.safe_dump(info.model_dump(), sort_keys=False))
+    atomic.write_text(root / DATASET_FILE, yaml.safe_dump(info.model_dump(), sort_keys=False))
 
 
 def compute_fingerprint(root: Path, info: DatasetInfo) -> str:

@@ -14,8 +14,6 @@ original's place in one ``renameat2(RENAME_EXCHANGE)`` where the system has it.
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import ctypes.util
 import fcntl
 import os
 import shutil
@@ -23,6 +21,7 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
+from clue_ai.atomic import exchange
 from clue_ai.data.native import PARTIAL_PREFIX
 from clue_ai.errors import DataError, Problem
 from clue_ai.owned import UnsafePath, is_marked, mark, refuse_link
@@ -54,16 +53,6 @@ def _link_or_copy(source: str, target: str) -> None:
         shutil.copy2(source, target)
 
 
-def _exchange(a: Path, b: Path) -> bool:
-    """Swap two paths atomically (Linux ``renameat2``); False where the system cannot."""
-    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
-    renameat2 = getattr(libc, "renameat2", None)
-    if renameat2 is None:
-        return False
-    at_fdcwd, rename_exchange = -100, 2
-    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
-
-
 def _move_into_place(stage: Path, out: Path) -> None:
     (stage / STAGING_MARKER).unlink()
     if not out.exists():
@@ -72,7 +61,7 @@ def _move_into_place(stage: Path, out: Path) -> None:
     if not any(out.iterdir()):
         os.rename(stage, out)  # replaces an empty folder
         return
-    if not _exchange(stage, out):  # fallback: two renames, a moment in which out is absent
+    if not exchange(stage, out):  # fallback: two renames, a moment in which out is absent
         old = out.parent / f".{out.name}.replaced-{uuid.uuid4().hex[:8]}"
         os.rename(out, old)
         os.rename(stage, out)
@@ -80,6 +69,7 @@ def _move_into_place(stage: Path, out: Path) -> None:
     if stage.is_symlink():  # out was a link: the link goes, never what it points to
         stage.unlink()
     else:
+        mark(stage, STAGING_MARKER)  # the replaced dataset: a kill while it is deleted leaves it the next import's
         shutil.rmtree(stage, ignore_errors=True)
 
 

@@ -30,6 +30,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
+import shutil
+import uuid
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import AbstractContextManager, contextmanager
@@ -41,10 +44,11 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from clue_ai import __version__
+from clue_ai.atomic import exchange
 from clue_ai.data.episode import Episode
 from clue_ai.errors import ConfigError, DataError, MethodContractError, NotFittedError, Problem
 from clue_ai.methods.state import read_state, write_json, write_state
-from clue_ai.owned import refuse_link
+from clue_ai.owned import UnsafePath, is_marked, mark, refuse_link
 from clue_ai.preprocess import PreprocessConfig, frames_transform
 
 Advance = Callable[..., None]
@@ -52,6 +56,8 @@ MODEL_FORMAT = 3
 LEGACY_FORMATS = (1, 2)  # the fitted object was a pickle: refused, never read
 DESCRIPTION_FILE = "method.json"
 LEGACY_STATE_FILE = "state.pkl"
+SAVING_SUFFIX = ".saving"  # ``.<folder>.saving``: where a model is written before it takes the folder's place
+SAVING_MARKER = ".clue-ai-saving"
 
 
 def check_model_folder(folder: Path) -> None:
@@ -311,11 +317,24 @@ class Method(ABC):
 
     def save(self, folder: str | Path, extra: Mapping[str, Any] | None = None) -> Path:
         """Write ``method.json`` (what the model is) and the fitted state as data (``state.npz`` of arrays,
-        ``state.json``) to ``folder``: a model folder holds no code, so loading one runs none."""
+        ``state.json``) to ``folder``: a model folder holds no code, so loading one runs none.
+
+        The model is written whole beside ``folder`` and then takes its place (:mod:`clue_ai.atomic`): a save
+        cut short leaves the previous model as it was, never one model's weights under another's description.
+        """
         self._fitted_classes("save")
         folder = Path(folder)
         check_model_folder(folder)
-        folder.mkdir(parents=True, exist_ok=True)
+        stage = folder.parent / f".{folder.name}{SAVING_SUFFIX}"
+        refuse_link(stage, "model staging folder")
+        if stage.is_dir():
+            if not is_marked(stage, SAVING_MARKER):
+                raise UnsafePath(
+                    f"{stage} exists but was not made by a clue-ai save; nothing was written: move it away and rerun"
+                )
+            shutil.rmtree(stage)  # an interrupted save's
+        stage.mkdir(parents=True)
+        mark(stage, SAVING_MARKER)
         description = {
             "format": MODEL_FORMAT,
             "method": self.name,
@@ -326,9 +345,21 @@ class Method(ABC):
             "provenance": self.provenance,
             **dict(extra or {}),
         }
-        write_state(folder, self._state())
-        (folder / LEGACY_STATE_FILE).unlink(missing_ok=True)  # an older save's pickle must not stay beside it
-        write_json(folder / DESCRIPTION_FILE, description)
+        write_state(stage, self._state())
+        write_json(stage / DESCRIPTION_FILE, description)
+        if folder.is_dir() and any(folder.iterdir()):
+            if not exchange(stage, folder):  # no renameat2: two renames, a moment without the folder
+                old = folder.parent / f".{folder.name}.replaced-{uuid.uuid4().hex[:8]}"
+                os.rename(folder, old)
+                os.rename(stage, folder)
+                stage = old
+            mark(stage, SAVING_MARKER)  # the previous model (an older save's state.pkl with it): the next save's
+            shutil.rmtree(stage)
+        else:
+            if folder.is_dir():
+                folder.rmdir()
+            os.rename(stage, folder)
+        (folder / SAVING_MARKER).unlink()
         return folder
 
     @classmethod

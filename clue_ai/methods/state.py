@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from clue_ai import atomic
 from clue_ai.errors import ConfigError
 
 STATE_ARRAYS = "state.npz"
@@ -68,9 +69,7 @@ def _decode(value: Any, arrays: Mapping[str, np.ndarray], where: str) -> Any:
 
 def write_json(path: Path, data: Any) -> None:
     """Write ``data`` as JSON atomically; replacing the name, so a symlink there is replaced, not followed."""
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
+    atomic.write_text(path, json.dumps(data, indent=2, default=str))
 
 
 def write_state(folder: Path, state: Mapping[str, Any]) -> None:
