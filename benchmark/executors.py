@@ -15,6 +15,7 @@ from typing import Any, Protocol
 
 from benchmark.memory import allocator_for_new_processes
 from benchmark.settings import BenchOptions
+from clue_ai.workers import die_with_parent
 
 
 class RunExecutor(Protocol):
@@ -61,7 +62,9 @@ class LocalProcessPool:
         with allocator_for_new_processes():  # a spawn-context pool starts its workers within submit
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(
-                    max_workers=self.capacity, mp_context=multiprocessing.get_context("spawn")
+                    max_workers=self.capacity,
+                    mp_context=multiprocessing.get_context("spawn"),
+                    initializer=die_with_parent,  # a driver killed outright takes its workers with it
                 )
             return self._pool.submit(fn, *args)
 

@@ -236,6 +236,18 @@ def test_interrupted_generation_resumes_to_the_same_dataset(tmp_path: Path, monk
     assert Dataset.open(out).check() == []
 
 
+def test_a_dead_simulation_worker_is_one_line_saying_how_to_resume() -> None:
+    from concurrent.futures.process import BrokenProcessPool
+
+    from clue_ai.sim.generate import _collect_one
+
+    def died() -> str:
+        raise BrokenProcessPool("A process in the process pool was terminated abruptly")
+
+    with pytest.raises(ConfigError, match=r"a simulation worker died .* rerun to resume"):
+        _collect_one(died, [], None)
+
+
 def test_bad_input_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="--counts"):
         parse_counts("lots")

@@ -13,6 +13,7 @@ import multiprocessing
 import os
 from collections.abc import Callable, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ from clue_ai.errors import ConfigError, SimulationError
 from clue_ai.sim.cpu_dispatch import capped_dispatch_env
 from clue_ai.sim.scenarios import CLASSES, TASKS
 from clue_ai.sim.simulate_one import SimConfig, simulate_episode
+from clue_ai.workers import die_with_parent
 
 PAPER_COUNTS: dict[str, int] = {"SAFE": 68, "LOC": 22, "DIS": 41, "EUA": 33, "OTA": 18, "SPC": 43, "FCA": 24}
 """The paper's 249 Baxter episodes per class."""
@@ -233,7 +235,7 @@ def _run_pool(
     context = multiprocessing.get_context("spawn")
     pending: set[Future] = set()
     queue = iter(jobs)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=die_with_parent) as pool:
         try:
             for job in queue:
                 pending.add(pool.submit(_simulate_and_write, job, config, writer))
@@ -261,5 +263,9 @@ def _collect_one(result: Callable[[], str], failures: list[str], progress) -> No
     except SimulationError as error:
         failures.append(str(error))
         return
+    except BrokenProcessPool:
+        raise ConfigError(
+            "a simulation worker died (killed, or out of memory); the episodes written are kept: rerun to resume"
+        ) from None
     if progress:
         progress(1)
