@@ -12,7 +12,14 @@ from typing import Any
 
 import click
 
-from clue_ai.settings import DEFAULT_ARTIFACTS, DEFAULT_DB, Resources, resolve_tracking_uri, setting  # noqa: F401
+from clue_ai.settings import (  # noqa: F401 (the defaults re-exported)
+    DEFAULT_ARTIFACTS,
+    DEFAULT_DB,
+    DEFAULT_TEST_SIZE,
+    Resources,
+    resolve_tracking_uri,
+    setting,
+)
 
 
 @dataclass(kw_only=True)
@@ -90,7 +97,7 @@ class TuneSettings(Resources):
         None, help="This process's TPE sampler seed (default: a fresh random one, recorded on each trial).", type=int
     )
     folds: int = setting(3, help="Stratified CV folds inside the training split.", type=click.IntRange(min=2))
-    test_size: float = 0.2
+    test_size: float = DEFAULT_TEST_SIZE
     overrides: dict[str, Any] | None = None
     preprocess: dict[str, Any] | None = None
 

@@ -23,7 +23,7 @@ from clue_ai.errors import ConfigError
 from clue_ai.methods import available_methods, get_method, validate_params
 from clue_ai.pipeline import FAILURE
 from clue_ai.preprocess import PreprocessConfig
-from clue_ai.settings import parse_assignment, read_yaml
+from clue_ai.settings import DEFAULT_TEST_SIZE, parse_assignment, read_yaml
 
 SPEC_DIR = Path(__file__).parent / "specs"
 PROFILES_FILE = Path(__file__).parent / "profiles.yaml"
@@ -86,7 +86,7 @@ class ExperimentSpec(_Strict):
     title: str
     dataset: str = "default"  # a dataset name of the profile, or a path to a native dataset
     seeds: int = Field(10, ge=1)
-    test_size: float = Field(0.2, gt=0, lt=1)
+    test_size: float = Field(DEFAULT_TEST_SIZE, gt=0, lt=1)
     method: str = "clue-ai"
     params: dict[str, Any] = Field(default_factory=dict)  # shared by every variant
     preprocess: dict[str, Any] = Field(default_factory=dict)

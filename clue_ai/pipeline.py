@@ -46,6 +46,7 @@ from clue_ai.errors import ConfigError
 from clue_ai.methods.base import Method, MethodContext, no_progress
 from clue_ai.metrics import Scores, score
 from clue_ai.preprocess import PixelDropout, PreprocessConfig, with_pixel_dropout
+from clue_ai.settings import DEFAULT_TEST_SIZE
 from clue_ai.splits import dataset_split
 
 log = logging.getLogger("clue_ai.pipeline")
@@ -191,7 +192,7 @@ class Pipeline:
         self.logger = logger
         self.progress = progress
 
-    def split(self, seed: int, test_size: float = 0.2) -> tuple[list[str], list[str]]:
+    def split(self, seed: int, test_size: float = DEFAULT_TEST_SIZE) -> tuple[list[str], list[str]]:
         """The seed's stratified (train ids, test ids)."""
         split = dataset_split(self.dataset, seed, test_size)
         return list(split.train), list(split.test)
@@ -291,7 +292,7 @@ class Pipeline:
         self,
         method: Method,
         seed: int,
-        test_size: float = 0.2,
+        test_size: float = DEFAULT_TEST_SIZE,
         noise_levels: Sequence[float] = (0.0,),
         test_dataset: Dataset | None = None,
         class_map: ClassMap | None = None,
@@ -308,7 +309,7 @@ class Pipeline:
         self,
         methods: Sequence[Method],
         seeds: Sequence[int],
-        test_size: float = 0.2,
+        test_size: float = DEFAULT_TEST_SIZE,
         noise_levels: Sequence[float] = (0.0,),
         test_dataset: Dataset | None = None,
         class_map: ClassMap | None = None,

@@ -18,6 +18,8 @@ from typing import Any
 import click
 import yaml
 
+DEFAULT_TEST_SIZE = 0.2
+"""The paper's 80/20 split: the test fraction wherever none is given (specs, the CLI, tuning, the pipeline)."""
 DEFAULT_DB = "mlflow.db"
 DEFAULT_ARTIFACTS = "mlartifacts"
 

@@ -17,6 +17,7 @@ from typing import Any
 from sklearn.model_selection import train_test_split
 
 from clue_ai.errors import ConfigError
+from clue_ai.settings import DEFAULT_TEST_SIZE
 
 
 @dataclass(frozen=True)
@@ -35,7 +36,7 @@ def split_random_state(fingerprint: str, seed: int) -> int:
 
 
 def stratified_split(
-    ids: Sequence[str], labels: Sequence[str], fingerprint: str, seed: int, test_size: float = 0.2
+    ids: Sequence[str], labels: Sequence[str], fingerprint: str, seed: int, test_size: float = DEFAULT_TEST_SIZE
 ) -> Split:
     """The stratified per-class ``1 - test_size`` / ``test_size`` split for ``seed``."""
     if len(ids) != len(labels):
@@ -61,7 +62,7 @@ def stratified_split(
     return Split(seed=int(seed), train=tuple(sorted(train)), test=tuple(sorted(test)))
 
 
-def dataset_split(dataset: Any, seed: int, test_size: float = 0.2) -> Split:
+def dataset_split(dataset: Any, seed: int, test_size: float = DEFAULT_TEST_SIZE) -> Split:
     """The seed's stratified split of a dataset (anything with ``ids``, ``labels`` and ``fingerprint``), as every
     run, tuning study and ``clue-ai train`` takes it."""
     return stratified_split(dataset.ids, dataset.labels, dataset.fingerprint, seed, test_size)

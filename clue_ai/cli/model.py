@@ -18,7 +18,7 @@ from rich.table import Table
 from clue_ai.cli.common import OutputPath, progress_bar, state
 from clue_ai.errors import ConfigError
 from clue_ai.methods.errors import method_errors
-from clue_ai.settings import Resources, cli_options, parse_assignment, read_yaml
+from clue_ai.settings import DEFAULT_TEST_SIZE, Resources, cli_options, parse_assignment, read_yaml
 
 
 def parse_settings(config_file: Path | None, overrides: Sequence[str]) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -119,7 +119,12 @@ json_option = click.option("--json", "as_json", is_flag=True, help="Print the re
     help="Folder to write the trained model to.",
 )
 @click.option("--seed", default=0, show_default=True, help="Seed of the split, initialisation and shuffling.")
-@click.option("--test-size", default=0.2, show_default=True, type=click.FloatRange(0, 1, min_open=True, max_open=True))
+@click.option(
+    "--test-size",
+    default=DEFAULT_TEST_SIZE,
+    show_default=True,
+    type=click.FloatRange(0, 1, min_open=True, max_open=True),
+)
 @click.option("--all", "use_all", is_flag=True, help="Train on every episode (no test split, no scores).")
 @store_options
 @json_option
@@ -243,7 +248,7 @@ def evaluate_command(
     elif same_data:
         raise ConfigError(f"{model_dir}: the model was trained on all of {dataset_path}; it has no test split (--all)")
     else:
-        ids = pipeline.split(seed, float(training.get("test_size", 0.2)))[1]
+        ids = pipeline.split(seed, float(training.get("test_size", DEFAULT_TEST_SIZE)))[1]
     episodes = pipeline.load(ids)
     with method_errors(method):
         (evaluation,) = pipeline.evaluate(method, episodes, seed, [noise_p], class_map=mapping, classes=dataset.classes)
