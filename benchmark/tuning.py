@@ -48,6 +48,7 @@ from clue_ai.errors import ConfigError
 from clue_ai.features import open_store
 from clue_ai.methods import get_method, validate_params
 from clue_ai.methods.errors import method_errors
+from clue_ai.owned import file_in_the_way
 from clue_ai.pipeline import Pipeline
 from clue_ai.preprocess import PreprocessConfig
 from clue_ai.splits import dataset_split
@@ -77,7 +78,7 @@ def open_storage(storage: str | None, workdir: Path = Path(".")) -> RDBStorage |
         except SQLAlchemyError as error:  # an unknown dialect, an unreachable server
             raise ConfigError(f"--storage {storage!r}: not a database Optuna can open ({error})") from error
     path = Path(storage) if storage else workdir / DEFAULT_JOURNAL
-    if path.is_dir() or any(parent.exists() and not parent.is_dir() for parent in path.parents):
+    if path.is_dir() or file_in_the_way(path) is not None:
         raise ConfigError(f"--storage {path}: a journal file is written there, and that is a folder or below a file")
     path.parent.mkdir(parents=True, exist_ok=True)
     return JournalStorage(JournalFileBackend(str(path)))

@@ -11,8 +11,11 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import shutil
 import uuid
 from pathlib import Path
+
+from clue_ai.owned import mark
 
 
 def write_bytes(path: Path, data: bytes) -> None:
@@ -38,3 +41,23 @@ def exchange(a: Path, b: Path) -> bool:
         return False
     at_fdcwd, rename_exchange = -100, 2
     return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+def swap_into_place(stage: Path, target: Path, marker: str) -> None:
+    """Put the folder ``stage`` at ``target``: one rename where ``target`` is absent or empty, else one
+    :func:`exchange` (two renames, a moment without ``target``, where the system lacks it). The folder it replaced
+    is marked with ``marker`` before it is deleted, so a kill during the deletion leaves it to the next writer to
+    clear; a link at ``target`` goes, never what it points to."""
+    if not target.exists() or not any(target.iterdir()):
+        os.rename(stage, target)  # replaces an empty folder
+        return
+    if not exchange(stage, target):
+        old = target.parent / f".{target.name}.replaced-{uuid.uuid4().hex[:8]}"
+        os.rename(target, old)
+        os.rename(stage, target)
+        stage = old
+    if stage.is_symlink():
+        stage.unlink()
+    else:
+        mark(stage, marker)
+        shutil.rmtree(stage, ignore_errors=True)

@@ -37,3 +37,8 @@ def is_marked(folder: Path, marker: str) -> bool:
     """Whether ``folder`` holds the suite's ``marker`` as a plain file (a link does not count)."""
     path = folder / marker
     return path.is_file() and not path.is_symlink()
+
+
+def file_in_the_way(path: Path) -> Path | None:
+    """The first of ``path``'s parents that is a file, where nothing can be written below it (None: none is)."""
+    return next((parent for parent in path.parents if parent.exists() and not parent.is_dir()), None)

@@ -24,6 +24,7 @@ from rich.progress import (
 from rich.text import Text
 
 from clue_ai.errors import ClueAIError, MethodError
+from clue_ai.owned import file_in_the_way
 
 
 @dataclass
@@ -213,8 +214,7 @@ class OutputPath(click.Path):
         path = super().convert(value, param, ctx)
         if self.suffixes and path.suffix.lower() not in self.suffixes:
             self.fail(f"{path} must end in {' or '.join(self.suffixes)}", param, ctx)
-        blocking = next((parent for parent in path.parents if parent.exists() and not parent.is_dir()), None)
-        if blocking is not None:
+        if (blocking := file_in_the_way(path)) is not None:
             self.fail(f"{path}: {blocking} is a file, so no {self.kind} can be written below it", param, ctx)
         return path
 

@@ -17,11 +17,10 @@ import contextlib
 import fcntl
 import os
 import shutil
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-from clue_ai.atomic import exchange
+from clue_ai.atomic import swap_into_place
 from clue_ai.data.native import PARTIAL_PREFIX
 from clue_ai.errors import DataError, Problem
 from clue_ai.owned import UnsafePath, is_marked, mark, refuse_link
@@ -54,23 +53,8 @@ def _link_or_copy(source: str, target: str) -> None:
 
 
 def _move_into_place(stage: Path, out: Path) -> None:
-    (stage / STAGING_MARKER).unlink()
-    if not out.exists():
-        os.rename(stage, out)
-        return
-    if not any(out.iterdir()):
-        os.rename(stage, out)  # replaces an empty folder
-        return
-    if not exchange(stage, out):  # fallback: two renames, a moment in which out is absent
-        old = out.parent / f".{out.name}.replaced-{uuid.uuid4().hex[:8]}"
-        os.rename(out, old)
-        os.rename(stage, out)
-        stage = old
-    if stage.is_symlink():  # out was a link: the link goes, never what it points to
-        stage.unlink()
-    else:
-        mark(stage, STAGING_MARKER)  # the replaced dataset: a kill while it is deleted leaves it the next import's
-        shutil.rmtree(stage, ignore_errors=True)
+    (stage / STAGING_MARKER).unlink()  # not carried into the dataset
+    swap_into_place(stage, out, STAGING_MARKER)
 
 
 @contextlib.contextmanager

@@ -30,9 +30,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import os
 import shutil
-import uuid
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import AbstractContextManager, contextmanager
@@ -44,7 +42,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from clue_ai import __version__
-from clue_ai.atomic import exchange
+from clue_ai.atomic import swap_into_place
 from clue_ai.data.episode import Episode
 from clue_ai.errors import ConfigError, DataError, MethodContractError, NotFittedError, Problem
 from clue_ai.methods.state import read_state, write_json, write_state
@@ -347,19 +345,8 @@ class Method(ABC):
         }
         write_state(stage, self._state())
         write_json(stage / DESCRIPTION_FILE, description)
-        if folder.is_dir() and any(folder.iterdir()):
-            if not exchange(stage, folder):  # no renameat2: two renames, a moment without the folder
-                old = folder.parent / f".{folder.name}.replaced-{uuid.uuid4().hex[:8]}"
-                os.rename(folder, old)
-                os.rename(stage, folder)
-                stage = old
-            mark(stage, SAVING_MARKER)  # the previous model (an older save's state.pkl with it): the next save's
-            shutil.rmtree(stage)
-        else:
-            if folder.is_dir():
-                folder.rmdir()
-            os.rename(stage, folder)
-        (folder / SAVING_MARKER).unlink()
+        swap_into_place(stage, folder, SAVING_MARKER)  # the previous model goes (an older save's state.pkl with it)
+        (folder / SAVING_MARKER).unlink()  # kept until here: a stage left by a kill is always recognisably a save's
         return folder
 
     @classmethod
